@@ -1,0 +1,1 @@
+"""Capture: the synthetic subject, and (later) calibration and tracking."""

@@ -1,0 +1,51 @@
+"""Exceptions raised by usdjaw.
+
+Every error a user can cause derives from :class:`UsdjawError`, so a pipeline
+script can catch one type. Messages name the file, the item (frame, key,
+prim) and what to do about it.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "UsdjawError",
+    "InputError",
+    "CorpusError",
+    "LandmarkError",
+    "MeshError",
+    "TrackError",
+    "FitError",
+    "OutputExistsError",
+]
+
+
+class UsdjawError(Exception):
+    """Root of every error usdjaw raises on purpose."""
+
+
+class InputError(UsdjawError, ValueError):
+    """An input file or array is malformed."""
+
+
+class CorpusError(InputError):
+    """A corpus of jaw poses is malformed (shape, NaN, non-rigid, pickled)."""
+
+
+class LandmarkError(InputError):
+    """A landmarks file is malformed or geometrically degenerate."""
+
+
+class MeshError(InputError):
+    """A mesh cannot be read or is empty."""
+
+
+class TrackError(InputError):
+    """A slider or chin track CSV is malformed."""
+
+
+class FitError(UsdjawError):
+    """A fit cannot be set up or did not converge."""
+
+
+class OutputExistsError(UsdjawError, FileExistsError):
+    """An output file exists and ``--force`` was not given."""

@@ -1,0 +1,82 @@
+"""The spatially weighted vertex error of paper §6.1.
+
+Weight map: a vertex's weight grows with how far forward it sits on the jaw,
+because errors at the front of the mandible (teeth, chin) are the ones a viewer
+sees. With ``u`` the vertex's position along the jaw frame's z-axis, measured
+from the condyle axis (u = 0) to the reference point (u = 1) and clipped to
+[0, 1], the weight is ``1 + 4 u^2``: 1 at the condyles and rami, 5 at the chin
+and incisors. Weights are normalised to sum to 1, so the error is a weighted
+mean distance in millimetres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from usdjaw.solve.transforms import check_points
+
+__all__ = ["FRONT_WEIGHT", "vertex_weights", "weighted_vertex_error"]
+
+#: Weight at the reference point relative to the condyles.
+FRONT_WEIGHT = 5.0
+
+# Frames per chunk keep the (chunk, N, 3) temporary near 100 MB for 5k vertices.
+_CHUNK = 512
+
+
+def vertex_weights(vertices: ArrayLike, frame: ArrayLike, reference_point: ArrayLike) -> np.ndarray:
+    """The front-weighted weight map, normalised to sum 1.
+
+    Parameters
+    ----------
+    vertices : array-like, shape (N, 3)
+        Mandible vertices at the neutral pose, skull space.
+    frame : array-like, shape (4, 4)
+        The jaw frame C (its origin sits between the condyles).
+    reference_point : array-like, shape (3,)
+
+    Returns
+    -------
+    weights : ndarray, shape (N,)
+    """
+    v = check_points(vertices, "vertices").reshape(-1, 3)
+    c = np.asarray(frame, dtype=np.float64)
+    z, origin = c[:3, 2], c[:3, 3]
+    reach = (check_points(reference_point, "reference_point") - origin) @ z
+    u = np.clip(((v - origin) @ z) / reach, 0.0, 1.0)
+    w = 1.0 + (FRONT_WEIGHT - 1.0) * u**2
+    return w / w.sum()
+
+
+def weighted_vertex_error(
+    poses_a: ArrayLike, poses_b: ArrayLike, vertices: ArrayLike, weights: ArrayLike
+) -> np.ndarray:
+    """Per-frame weighted mean distance between the mandible under two poses.
+
+    Parameters
+    ----------
+    poses_a, poses_b : array-like, shape (F, 4, 4)
+    vertices : array-like, shape (N, 3)
+    weights : array-like, shape (N,), summing to 1
+
+    Returns
+    -------
+    errors : ndarray, shape (F,)
+        Millimetres.
+    """
+    a = np.asarray(poses_a, dtype=np.float64)
+    b = np.asarray(poses_b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 3 or a.shape[1:] != (4, 4):
+        raise ValueError(f"poses must both have shape (F, 4, 4), got {a.shape} and {b.shape}")
+    v = check_points(vertices, "vertices").reshape(-1, 3)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (len(v),):
+        raise ValueError(f"weights must have shape ({len(v)},), got {w.shape}")
+    diff = (a - b)[:, :3, :]
+    out = np.empty(len(a))
+    for start in range(0, len(a), _CHUNK):
+        d = diff[start : start + _CHUNK]
+        moved = np.einsum("fij,nj->fni", d[:, :, :3], v) + d[:, None, :, 3]
+        out[start : start + _CHUNK] = np.sqrt(np.sum(moved * moved, axis=-1)) @ w
+    return out
