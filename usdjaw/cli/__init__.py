@@ -1,0 +1,1 @@
+"""The ``usdjaw`` command line: one module per command, each with ``main(argv)``."""

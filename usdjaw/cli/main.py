@@ -1,0 +1,47 @@
+"""``usdjaw``: dispatch to one command module per subcommand."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+from usdjaw import __version__
+
+__all__ = ["COMMANDS", "main"]
+
+#: name -> (module, one-line summary)
+COMMANDS = {
+    "demo": ("usdjaw.cli.demo", "whole pipeline on the built-in synthetic subject"),
+    "synth": ("usdjaw.cli.synth", "write a synthetic TMJ subject (corpus, landmarks, meshes, take)"),
+    "fit": ("usdjaw.cli.fit", "fit a jaw rig to a corpus of poses"),
+}
+
+
+def _usage() -> str:
+    width = max(map(len, COMMANDS))
+    lines = ["usage: usdjaw [--version] COMMAND [ARGS...]", "", "commands:"]
+    lines += [f"  {name:<{width}}  {summary}" for name, (_, summary) in COMMANDS.items()]
+    lines += ["", "Run 'usdjaw COMMAND --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``usdjaw`` console script."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if args else 2
+    if args[0] == "--version":
+        print(f"usdjaw {__version__}")
+        return 0
+    name = args[0]
+    if name not in COMMANDS:
+        print(f"usdjaw: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return module.main(args[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,21 @@
+"""Files: the interchange formats of DESIGN §4, read with validation, written atomically."""
+
+from usdjaw.io.atomic import atomic_outputs, check_outputs
+from usdjaw.io.corpus import Corpus, load_corpus, save_corpus
+from usdjaw.io.landmarks import LANDMARK_KEYS, load_landmarks, save_landmarks
+from usdjaw.io.mesh import load_mesh_vertices
+from usdjaw.io.tracks import read_track, write_track
+
+__all__ = [
+    "atomic_outputs",
+    "check_outputs",
+    "Corpus",
+    "load_corpus",
+    "save_corpus",
+    "LANDMARK_KEYS",
+    "load_landmarks",
+    "save_landmarks",
+    "load_mesh_vertices",
+    "read_track",
+    "write_track",
+]

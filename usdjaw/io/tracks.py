@@ -1,0 +1,85 @@
+"""Slider and chin tracks: CSV ``frame,sx,sy,sz`` or ``frame,x,y,z``."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import numpy as np
+
+from usdjaw.errors import TrackError
+
+__all__ = ["TRACK_COLUMNS", "read_track", "write_track"]
+
+TRACK_COLUMNS = {"sliders": ("sx", "sy", "sz"), "chin": ("x", "y", "z")}
+
+
+def read_track(path: os.PathLike | str, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Read a track CSV.
+
+    Parameters
+    ----------
+    path : path-like
+    kind : {"sliders", "chin"}
+
+    Returns
+    -------
+    frames : ndarray, shape (F,)
+        Strictly increasing frame numbers (time codes).
+    values : ndarray, shape (F, 3)
+
+    Raises
+    ------
+    TrackError
+        Naming the file, the line and the column.
+    """
+    columns = TRACK_COLUMNS[kind]
+    path = Path(path)
+    header = ("frame",) + columns
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise TrackError(f"{path}: track file not found") from None
+    except UnicodeDecodeError:
+        raise TrackError(f"{path}: not a text CSV file") from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or tuple(c.strip() for c in rows[0]) != header:
+        got = ",".join(rows[0]) if rows else "an empty file"
+        raise TrackError(f"{path}: the header must be '{','.join(header)}', got {got!r}")
+    frames, values = [], []
+    for line, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise TrackError(f"{path}: line {line} has {len(row)} fields, expected {len(header)}")
+        try:
+            numbers = [float(c) for c in row]
+        except ValueError:
+            raise TrackError(f"{path}: line {line} has a non-numeric value: {','.join(row)!r}") from None
+        if not np.isfinite(numbers).all():
+            name = header[int(np.flatnonzero(~np.isfinite(numbers))[0])]
+            raise TrackError(f"{path}: line {line} column '{name}' is not finite")
+        frames.append(numbers[0])
+        values.append(numbers[1:])
+    if not frames:
+        raise TrackError(f"{path}: the track has no rows")
+    frames_arr = np.asarray(frames)
+    if np.any(np.diff(frames_arr) <= 0):
+        line = int(np.flatnonzero(np.diff(frames_arr) <= 0)[0]) + 3
+        raise TrackError(f"{path}: frames must increase strictly; line {line} does not")
+    return frames_arr, np.asarray(values, dtype=np.float64)
+
+
+def write_track(path: os.PathLike | str, kind: str, frames: np.ndarray, values: np.ndarray) -> None:
+    """Write a track CSV at exactly ``path`` (17 significant digits: lossless)."""
+    columns = TRACK_COLUMNS[kind]
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(("frame",) + columns)
+        for f, v in zip(frames, values):
+            writer.writerow([_fmt_frame(f)] + [repr(float(x)) for x in v])
+
+
+def _fmt_frame(frame: float) -> str:
+    return str(int(frame)) if float(frame).is_integer() else repr(float(frame))

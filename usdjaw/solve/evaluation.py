@@ -1,0 +1,88 @@
+"""Fitting a rig to a corpus and measuring it with the weighted vertex error."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from usdjaw.solve.frame import jaw_frame
+from usdjaw.solve.traditional import TraditionalFit, fit_traditional
+from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+
+__all__ = ["ErrorStats", "error_stats", "proxy_mandible_points", "RigEvaluation", "fit_and_evaluate"]
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Summary of per-frame errors, millimetres."""
+
+    mean_mm: float
+    p95_mm: float
+    max_mm: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"mean_mm": self.mean_mm, "p95_mm": self.p95_mm, "max_mm": self.max_mm}
+
+
+def error_stats(errors: ArrayLike) -> ErrorStats:
+    """Mean, 95th percentile and max of per-frame errors (F,)."""
+    e = np.asarray(errors, dtype=np.float64)
+    return ErrorStats(float(e.mean()), float(np.percentile(e, 95)), float(e.max()))
+
+
+def proxy_mandible_points(landmarks: dict[str, np.ndarray], per_edge: int = 16) -> np.ndarray:
+    """Stand-in for a mandible mesh when none is given: the landmark triangle's edges.
+
+    Points along condyle-to-condyle and each condyle-to-chin edge, so the
+    error still weighs the back and the front of the jaw.
+
+    Returns
+    -------
+    points : ndarray, shape (3 * per_edge, 3)
+    """
+    left, right, chin = (np.asarray(landmarks[k], float) for k in ("condyle_left", "condyle_right", "chin"))
+    u = np.linspace(0.0, 1.0, per_edge, endpoint=False)[:, None]
+    return np.concatenate([left + u * (right - left), right + u * (chin - right), chin + u * (left - chin)])
+
+
+@dataclass
+class RigEvaluation:
+    """A fitted traditional rig and its per-frame weighted vertex error."""
+
+    fit: TraditionalFit
+    errors: np.ndarray
+    stats: ErrorStats
+
+
+def fit_and_evaluate(
+    poses: ArrayLike,
+    landmarks: dict[str, np.ndarray],
+    rig: str,
+    vertices: ArrayLike | None = None,
+    progress: bool = False,
+) -> RigEvaluation:
+    """Fit a traditional rig (paper Eq. 8) and measure it (paper §6.1).
+
+    Parameters
+    ----------
+    poses : array-like, shape (F, 4, 4)
+    landmarks : dict
+        ``condyle_left``, ``condyle_right``, ``chin`` (3,) in mm.
+    rig : {"1dof", "3dof", "5dof", "6dof"}
+    vertices : array-like, shape (N, 3), optional
+        Mandible vertices at neutral; the landmark proxy when omitted.
+    progress : bool
+
+    Returns
+    -------
+    RigEvaluation
+    """
+    frame = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
+    reach = float(np.linalg.norm(landmarks["chin"] - frame[:3, 3]))
+    fit = fit_traditional(poses, frame, rig, rotation_scale=reach, progress=progress)
+    points = proxy_mandible_points(landmarks) if vertices is None else np.asarray(vertices, float)
+    weights = vertex_weights(points, frame, landmarks["chin"])
+    errors = weighted_vertex_error(fit.poses, np.asarray(poses, float), points, weights)
+    return RigEvaluation(fit=fit, errors=errors, stats=error_stats(errors))
