@@ -1,0 +1,228 @@
+"""A whole synthetic subject: corpus, held-out take, landmarks, meshes, extremal poses.
+
+The files it writes are the formats of DESIGN §4, so everything downstream
+reads them exactly as it would read a real capture.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from usdjaw import __version__
+from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS, Anatomy, get_anatomy
+from usdjaw.capture.synthetic.meshes import mandible_mesh, skull_mesh
+from usdjaw.capture.synthetic.motion import Motion, add_measurement_noise, corpus_motion, take_motion
+from usdjaw.capture.synthetic.tmj import TMJModel
+from usdjaw.errors import InputError
+from usdjaw.io.atomic import atomic_outputs
+from usdjaw.io.corpus import save_corpus
+from usdjaw.io.landmarks import save_landmarks
+from usdjaw.io.tracks import write_track
+from usdjaw.solve.transforms import transform_points
+
+__all__ = [
+    "SUBJECT_FILES",
+    "SyntheticSubject",
+    "make_subject",
+    "write_subject",
+    "teeth_landmarks",
+    "default_take_frames",
+]
+
+#: What :func:`write_subject` writes, by role.
+SUBJECT_FILES = {
+    "corpus": "corpus.npz",
+    "corpus_truth": "corpus_gt.npz",
+    "landmarks": "landmarks.json",
+    "mandible": "mandible.obj",
+    "skull": "skull.obj",
+    "extremal": "extremal_poses.json",
+    "take": "test_gt.npz",
+    "chin_track": "chin_track.csv",
+    "info": "subject.json",
+}
+
+
+@dataclass
+class SyntheticSubject:
+    """Everything a capture session of one subject would produce, plus the truth.
+
+    Attributes
+    ----------
+    anatomy : Anatomy
+    model : TMJModel
+    seed : int
+    corpus : Motion
+        Noise-free corpus motion (ground truth).
+    corpus_poses : ndarray, shape (F, 4, 4)
+        What the capture measured: the truth plus rigid measurement noise
+        (identical to the truth when made with ``noise=False``).
+    take : Motion
+        Held-out, noise-free take.
+    mandible, skull : trimesh.Trimesh
+    """
+
+    anatomy: Anatomy
+    model: TMJModel
+    seed: int
+    corpus: Motion
+    corpus_poses: np.ndarray
+    take: Motion
+    mandible: object = field(repr=False)
+    skull: object = field(repr=False)
+
+    @property
+    def landmarks(self) -> dict[str, np.ndarray]:
+        return self.model.landmarks()
+
+    @property
+    def take_chin(self) -> np.ndarray:
+        """Chin points of the take, shape (T, 3)."""
+        return transform_points(self.take.poses, self.landmarks["chin"])
+
+
+def default_take_frames(frames: int) -> int:
+    """Held-out take length: a quarter of the corpus, between 10 s and 50 s at 24 fps."""
+    return int(np.clip(frames // 4, 240, 1200))
+
+
+def make_subject(
+    name: str = DEFAULT_SUBJECT,
+    frames: int = 9000,
+    seed: int = 0,
+    *,
+    take_frames: int | None = None,
+    noise: bool = True,
+) -> SyntheticSubject:
+    """Simulate a capture session of a preset subject.
+
+    Parameters
+    ----------
+    name : str
+        A preset of :data:`usdjaw.capture.synthetic.anatomy.PRESETS`.
+    frames : int
+        Corpus length.
+    seed : int
+        Corpus, take and noise draw from independent streams of this seed.
+    take_frames : int, optional
+        Held-out take length (default :func:`default_take_frames`).
+    noise : bool
+        Add measurement noise to the corpus.
+
+    Returns
+    -------
+    SyntheticSubject
+    """
+    if int(frames) != frames or frames < 60:
+        raise InputError(f"frames must be a whole number >= 60, got {frames}")
+    anatomy = get_anatomy(name)
+    model = TMJModel(anatomy)
+    take_frames = default_take_frames(frames) if take_frames is None else take_frames
+    corpus = corpus_motion(model, int(frames), np.random.default_rng([seed, 0]))
+    take = take_motion(model, int(take_frames), np.random.default_rng([seed, 1]))
+    measured = corpus.poses
+    if noise:
+        measured = add_measurement_noise(corpus.poses, anatomy, np.random.default_rng([seed, 2]))
+    lm = model.landmarks()
+    args = (lm["condyle_left"], lm["condyle_right"], lm["chin"])
+    return SyntheticSubject(
+        anatomy=anatomy,
+        model=model,
+        seed=seed,
+        corpus=corpus,
+        corpus_poses=measured,
+        take=take,
+        mandible=mandible_mesh(*args),
+        skull=skull_mesh(*args),
+    )
+
+
+def teeth_landmarks(landmarks: dict[str, np.ndarray]) -> np.ndarray:
+    """Three points on the lower teeth an annotator would click: incisors and both first molars.
+
+    Returns
+    -------
+    points : ndarray, shape (3, 3)
+        Neutral pose, skull space, mm; the first is the reference point.
+    """
+    chin, left, right = landmarks["chin"], landmarks["condyle_left"], landmarks["condyle_right"]
+    reach = np.linalg.norm(chin - 0.5 * (left + right))
+    up = np.array([0.0, 0.08 * reach, 0.0])
+    return np.array([chin, 0.55 * chin + 0.45 * left + up, 0.55 * chin + 0.45 * right + up])
+
+
+def _extremal_document(subject: SyntheticSubject) -> dict:
+    lm = subject.landmarks
+    neutral = teeth_landmarks(lm)
+    poses = []
+    for name, pose in subject.model.extremal_poses().items():
+        if name == "neutral":
+            continue
+        poses.append(
+            {
+                "name": name,
+                "chin": [float(v) for v in transform_points(pose, lm["chin"])],
+                "transform": [[float(v) for v in row] for row in pose],
+                "landmarks": {
+                    "neutral": neutral.tolist(),
+                    "posed": transform_points(pose, neutral).tolist(),
+                },
+            }
+        )
+    return {
+        "units": "mm",
+        "subject": subject.anatomy.name,
+        "landmarks": {k: [float(v) for v in lm[k]] for k in ("condyle_left", "condyle_right", "chin")},
+        "poses": poses,
+    }
+
+
+def _info_document(subject: SyntheticSubject) -> dict:
+    return {
+        "usdjaw": __version__,
+        "subject": subject.anatomy.name,
+        "description": subject.anatomy.description,
+        "seed": subject.seed,
+        "corpus_frames": len(subject.corpus.poses),
+        "take_frames": len(subject.take.poses),
+        "noise": {
+            "translation_mm": subject.anatomy.noise_translation_mm,
+            "rotation_deg": subject.anatomy.noise_rotation_deg,
+            "applied": bool(np.any(subject.corpus_poses != subject.corpus.poses)),
+        },
+        "corpus_segments": [list(s) for s in subject.corpus.segments],
+        "take_segments": [list(s) for s in subject.take.segments],
+        "presets": sorted(PRESETS),
+    }
+
+
+def write_subject(subject: SyntheticSubject, out_dir: Path | str, force: bool = False) -> dict[str, Path]:
+    """Write the subject's files (see :data:`SUBJECT_FILES`) into ``out_dir``, all or none.
+
+    Returns
+    -------
+    paths : dict of role -> Path
+    """
+    out_dir = Path(out_dir)
+    roles = list(SUBJECT_FILES)
+    finals = [out_dir / SUBJECT_FILES[r] for r in roles]
+    with atomic_outputs(finals, force=force) as temps:
+        tmp = dict(zip(roles, temps))
+        save_corpus(tmp["corpus"], subject.corpus_poses, _times(len(subject.corpus_poses)))
+        save_corpus(tmp["corpus_truth"], subject.corpus.poses, _times(len(subject.corpus.poses)))
+        save_landmarks(tmp["landmarks"], subject.landmarks)
+        subject.mandible.export(tmp["mandible"], file_type="obj")
+        subject.skull.export(tmp["skull"], file_type="obj")
+        tmp["extremal"].write_text(json.dumps(_extremal_document(subject), indent=2) + "\n", encoding="utf-8")
+        save_corpus(tmp["take"], subject.take.poses, _times(len(subject.take.poses)))
+        write_track(tmp["chin_track"], "chin", _times(len(subject.take.poses)), subject.take_chin)
+        tmp["info"].write_text(json.dumps(_info_document(subject), indent=2) + "\n", encoding="utf-8")
+    return dict(zip(roles, finals))
+
+
+def _times(n: int) -> np.ndarray:
+    return np.arange(n, dtype=np.float64)

@@ -1,0 +1,49 @@
+"""``usdjaw synth``: write a synthetic TMJ subject."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+
+from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS
+from usdjaw.capture.synthetic.subject import SUBJECT_FILES, make_subject, write_subject
+from usdjaw.cli.common import run_command
+from usdjaw.io.atomic import check_outputs
+
+__all__ = ["build_parser", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    presets = "; ".join(f"{name}: {a.description}" for name, a in PRESETS.items())
+    parser = argparse.ArgumentParser(
+        prog="usdjaw synth",
+        description="Simulate a capture session of a synthetic subject (a kinematic TMJ model) and write "
+        f"{', '.join(SUBJECT_FILES.values())}. Presets: {presets}.",
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--subject", default=DEFAULT_SUBJECT, choices=sorted(PRESETS), help="preset")
+    parser.add_argument("--frames", type=int, default=9000, help="corpus frames (default 9000)")
+    parser.add_argument("--take-frames", type=int, help="held-out take frames (default: a quarter, 240-1200)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--no-noise", action="store_true", help="write the corpus without measurement noise")
+    parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    parser.add_argument("--quiet", action="store_true")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    check_outputs([args.out / name for name in SUBJECT_FILES.values()], args.force)
+    subject = make_subject(
+        args.subject, args.frames, args.seed, take_frames=args.take_frames, noise=not args.no_noise
+    )
+    paths = write_subject(subject, args.out, force=args.force)
+    if not args.quiet:
+        print(f"{args.subject}: {args.frames} corpus frames, {len(subject.take.poses)} take frames -> {args.out}")
+        for role, path in paths.items():
+            print(f"  {role:<12} {path}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_command(build_parser, run, argv)
