@@ -97,6 +97,11 @@ def load_corpus(path: os.PathLike | str) -> Corpus:
     src = str(path)
     if not path.is_file():
         raise CorpusError(f"{src}: corpus file not found")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":
+        # np.load would take anything else for a pickle; say what it is instead.
+        raise CorpusError(f"{src}: not a readable .npz corpus (no zip header); write it with numpy.savez")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
