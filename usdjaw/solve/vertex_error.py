@@ -21,8 +21,8 @@ __all__ = ["FRONT_WEIGHT", "vertex_weights", "weighted_vertex_error"]
 #: Weight at the reference point relative to the condyles.
 FRONT_WEIGHT = 5.0
 
-# Frames per chunk keep the (chunk, N, 3) temporary near 100 MB for 5k vertices.
-_CHUNK = 512
+# Frames per chunk keep the (chunk, N) temporary near 45 MB for 5k vertices.
+_CHUNK = 1024
 
 
 def vertex_weights(vertices: ArrayLike, frame: ArrayLike, reference_point: ArrayLike) -> np.ndarray:
@@ -73,10 +73,23 @@ def weighted_vertex_error(
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (len(v),):
         raise ValueError(f"weights must have shape ({len(v)},), got {w.shape}")
-    diff = (a - b)[:, :3, :]
+    # |D v + t|^2 = v^T (D^T D) v + 2 (D^T t) . v + |t|^2 is linear in the ten
+    # monomials of v, so all squared distances come from one (F, 10) x (10, N)
+    # product instead of forming every moved vertex.
+    d = (a - b)[:, :3, :3]
+    t = (a - b)[:, :3, 3]
+    m = np.swapaxes(d, 1, 2) @ d
+    bt = np.einsum("fki,fk->fi", d, t)
+    coeff = np.stack(
+        [m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], 2 * m[:, 0, 1], 2 * m[:, 0, 2], 2 * m[:, 1, 2],
+         2 * bt[:, 0], 2 * bt[:, 1], 2 * bt[:, 2], np.einsum("fk,fk->f", t, t)],
+        axis=1,
+    )
+    x, y, z = v.T
+    monomials = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones_like(x)])
     out = np.empty(len(a))
     for start in range(0, len(a), _CHUNK):
-        d = diff[start : start + _CHUNK]
-        moved = np.einsum("fij,nj->fni", d[:, :, :3], v) + d[:, None, :, 3]
-        out[start : start + _CHUNK] = np.sqrt(np.sum(moved * moved, axis=-1)) @ w
+        sq = coeff[start : start + _CHUNK] @ monomials
+        np.maximum(sq, 0.0, out=sq)  # rounding can dip just below zero
+        out[start : start + _CHUNK] = np.sqrt(sq, out=sq) @ w
     return out
