@@ -470,7 +470,7 @@ def _solve_origin(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=max_iterations, desc=f"fit {rig}", unit="it", leave=False)
+        bar = tqdm(total=max_iterations, desc=f"fit {rig}", unit="it", leave=False, disable=None)
     callback = _Interrupt(bar)
     options.callbacks = [callback]
 
