@@ -16,6 +16,7 @@ __all__ = [
     "TrackError",
     "FitError",
     "OutputExistsError",
+    "UsdjawWarning",
 ]
 
 
@@ -49,3 +50,7 @@ class FitError(UsdjawError):
 
 class OutputExistsError(UsdjawError, FileExistsError):
     """An output file exists and ``--force`` was not given."""
+
+
+class UsdjawWarning(UserWarning):
+    """Something was corrected on the way (e.g. sliders clamped into [0, 1])."""
