@@ -32,6 +32,20 @@ def _rotation(cs: np.ndarray, cd: np.ndarray, w: np.ndarray) -> tuple[np.ndarray
     return u @ fix @ vt, sing * np.diag(fix)
 
 
+def _align(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None, with_scale: bool):
+    src = check_points(source, "source")
+    dst = check_points(target, "target")
+    cs, cd, mu_s, mu_d, w = _weighted_centred(src, dst, weights)
+    rot, signed_sing = _rotation(cs, cd, w)
+    scale = 1.0
+    if with_scale:
+        var = w @ np.sum(cs * cs, axis=1)
+        if var <= 0:
+            raise ValueError("source points coincide; a scale cannot be estimated")
+        scale = float(signed_sing.sum() / var)
+    return rigid_from_rotation_translation(scale * rot, mu_d - scale * rot @ mu_s), scale
+
+
 def kabsch(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = None) -> np.ndarray:
     """Rigid transform T minimising ``sum w_i |T s_i - d_i|^2``.
 
@@ -45,11 +59,7 @@ def kabsch(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None = Non
     transform : ndarray, shape (4, 4)
         Proper rotation (det +1) and translation.
     """
-    src = check_points(source, "source")
-    dst = check_points(target, "target")
-    cs, cd, mu_s, mu_d, w = _weighted_centred(src, dst, weights)
-    rot, _ = _rotation(cs, cd, w)
-    return rigid_from_rotation_translation(rot, mu_d - rot @ mu_s)
+    return _align(source, target, weights, with_scale=False)[0]
 
 
 def procrustes(
@@ -69,12 +79,4 @@ def procrustes(
     scale : float
         The uniform scale s.
     """
-    src = check_points(source, "source")
-    dst = check_points(target, "target")
-    cs, cd, mu_s, mu_d, w = _weighted_centred(src, dst, weights)
-    rot, signed_sing = _rotation(cs, cd, w)
-    var = w @ np.sum(cs * cs, axis=1)
-    if var <= 0:
-        raise ValueError("source points coincide; a scale cannot be estimated")
-    scale = float(signed_sing.sum() / var)
-    return rigid_from_rotation_translation(scale * rot, mu_d - scale * rot @ mu_s), scale
+    return _align(source, target, weights, with_scale=True)
