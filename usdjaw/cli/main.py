@@ -15,6 +15,9 @@ COMMANDS = {
     "demo": ("usdjaw.cli.demo", "whole pipeline on the built-in synthetic subject"),
     "synth": ("usdjaw.cli.synth", "write a synthetic TMJ subject (corpus, landmarks, meshes, take)"),
     "fit": ("usdjaw.cli.fit", "fit a jaw rig to a corpus of poses"),
+    "validate": ("usdjaw.cli.validate", "check a USD file: UsdValidation plus the JawRig rules; exit 1 on errors"),
+    "plugin-path": ("usdjaw.cli.plugin_path", "print what to put in PXR_PLUGINPATH_NAME for usdview and DCCs"),
+    "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
 }
 
 

@@ -9,9 +9,17 @@ from numpy.typing import ArrayLike
 
 from usdjaw.solve.frame import jaw_frame
 from usdjaw.solve.traditional import TraditionalFit, fit_traditional
+from usdjaw.solve.transforms import transform_points
 from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
 
-__all__ = ["ErrorStats", "error_stats", "proxy_mandible_points", "RigEvaluation", "fit_and_evaluate"]
+__all__ = [
+    "ErrorStats",
+    "error_stats",
+    "proxy_mandible_points",
+    "RigEvaluation",
+    "fit_and_evaluate",
+    "held_out_errors",
+]
 
 
 @dataclass(frozen=True)
@@ -86,3 +94,50 @@ def fit_and_evaluate(
     weights = vertex_weights(points, frame, landmarks["chin"])
     errors = weighted_vertex_error(fit.poses, np.asarray(poses, float), points, weights)
     return RigEvaluation(fit=fit, errors=errors, stats=error_stats(errors))
+
+
+def held_out_errors(
+    corpus_poses: ArrayLike,
+    take_poses: ArrayLike,
+    landmarks: dict[str, np.ndarray],
+    vertices: ArrayLike,
+    rigs: tuple[str, ...] = ("1dof", "3dof", "5dof"),
+    empirical=None,
+) -> dict[str, np.ndarray]:
+    """Per-frame weighted error of rigs fitted on a corpus, on a held-out take.
+
+    A traditional rig keeps the origin it got from the corpus and takes its
+    best parameters for each take frame; the empirical rig is driven by the
+    take's chin points alone (direct manipulation).
+
+    Parameters
+    ----------
+    corpus_poses : array-like, shape (F, 4, 4)
+    take_poses : array-like, shape (T, 4, 4)
+        Ground truth of the take.
+    landmarks : dict
+    vertices : array-like, shape (N, 3)
+        Mandible at neutral.
+    rigs : tuple of str
+        Traditional rigs to evaluate.
+    empirical : EmpiricalJawRig, optional
+
+    Returns
+    -------
+    errors : dict of name -> ndarray, shape (T,)
+    """
+    take = np.asarray(take_poses, dtype=np.float64)
+    v = np.asarray(vertices, dtype=np.float64)
+    frame0 = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
+    reach = float(np.linalg.norm(landmarks["chin"] - frame0[:3, 3]))
+    weights = vertex_weights(v, frame0, landmarks["chin"])
+    out = {}
+    for rig in rigs:
+        corpus_fit = fit_traditional(corpus_poses, frame0, rig, rotation_scale=reach)
+        take_fit = fit_traditional(take, corpus_fit.frame, rig, fit_origin=False, rotation_scale=reach)
+        out[rig] = weighted_vertex_error(take_fit.poses, take, v, weights)
+    if empirical is not None:
+        chin = transform_points(take, landmarks["chin"])
+        poses, _ = empirical.pose_from_chin(chin)
+        out["empirical"] = weighted_vertex_error(poses, take, v, weights)
+    return out

@@ -1,0 +1,139 @@
+"""Stages and layers as usdjaw writes and reads them (DESIGN §3, §5).
+
+Every layer usdjaw writes is built in memory and exported once, atomically:
+millimetres (``metersPerUnit = 0.001``), ``upAxis = "Y"``, a ``defaultPrim``,
+``timeCodesPerSecond`` (and ``framesPerSecond``) of the source, a comment
+saying what made it and ``customLayerData["creator"] = "usdjaw <version>"``.
+Nothing in it depends on the time or the output's absolute path, so the same
+inputs give byte-identical files.
+
+Readers go through :func:`open_stage` and :func:`millimetres_per_unit`, so an
+input authored in other units is converted rather than misread.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pxr import Sdf, Usd, UsdGeom
+
+import usdjaw
+from usdjaw.errors import InputError
+from usdjaw.io.atomic import atomic_outputs
+from usdjaw.schema import require_schema
+
+__all__ = [
+    "METERS_PER_UNIT",
+    "UP_AXIS",
+    "DEFAULT_FPS",
+    "creator",
+    "create_layer",
+    "create_stage",
+    "write_layer",
+    "open_stage",
+    "millimetres_per_unit",
+]
+
+#: Linear unit of every layer usdjaw writes: millimetres.
+METERS_PER_UNIT = 0.001
+
+#: Skull space is +Y up (DESIGN §3).
+UP_AXIS = UsdGeom.Tokens.y
+
+#: Time codes (frames) per second when the source does not say.
+DEFAULT_FPS = 24.0
+
+
+def creator() -> str:
+    """The ``customLayerData["creator"]`` value: ``"usdjaw <version>"``."""
+    return f"usdjaw {usdjaw.__version__}"
+
+
+def create_layer(default_prim: str, comment: str, fps: float = DEFAULT_FPS) -> Sdf.Layer:
+    """An anonymous ``.usda`` layer carrying usdjaw's layer metadata.
+
+    Parameters
+    ----------
+    default_prim : str
+        Name of the root prim that referencing the layer brings in.
+    comment : str
+        What made the layer (the command or function and its main inputs);
+        written at the top of the file.
+    fps : float
+        ``timeCodesPerSecond`` and ``framesPerSecond`` (time code = frame).
+
+    Returns
+    -------
+    Sdf.Layer
+    """
+    if not fps > 0:
+        raise InputError(f"frames per second must be > 0, got {fps}")
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.comment = comment
+    layer.customLayerData = {"creator": creator()}
+    layer.defaultPrim = default_prim
+    layer.timeCodesPerSecond = float(fps)
+    layer.framesPerSecond = float(fps)
+    # metersPerUnit and upAxis are stage metadata on the root layer's pseudo-root.
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, METERS_PER_UNIT)
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UP_AXIS)
+    return layer
+
+
+def create_stage(default_prim: str, comment: str, fps: float = DEFAULT_FPS) -> Usd.Stage:
+    """An in-memory stage on a :func:`create_layer` root layer (no session layer).
+
+    Raises
+    ------
+    UsdjawError
+        When the JawRig schema is not registered (see :func:`usdjaw.schema.require_schema`).
+    """
+    require_schema()
+    return Usd.Stage.Open(create_layer(default_prim, comment, fps))
+
+
+def write_layer(layer: Sdf.Layer, path: os.PathLike | str, force: bool = False) -> Path:
+    """Export ``layer`` to ``path`` atomically (temporary file beside it, then rename).
+
+    Asset paths in the layer (sublayers, references) should be relative to
+    ``path``'s folder; the temporary file sits in the same folder, so they
+    resolve the same way during and after the write.
+
+    Raises
+    ------
+    OutputExistsError
+        When ``path`` exists and ``force`` is False.
+    """
+    with atomic_outputs([path], force=force) as (temp,):
+        if not layer.Export(str(temp)):
+            raise OSError(f"{path}: USD could not write the layer")
+    return Path(path)
+
+
+def open_stage(path: os.PathLike | str) -> Usd.Stage:
+    """Open a USD file for reading, with a clear error when that is impossible.
+
+    Raises
+    ------
+    InputError
+        When the file is missing or USD cannot read it.
+    UsdjawError
+        When the JawRig schema is not registered.
+    """
+    require_schema()
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: USD file not found")
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+    except Exception as exc:  # pxr raises Tf.ErrorException for unreadable layers
+        raise InputError(f"{path}: USD cannot open it ({str(exc).strip()})") from None
+    if stage is None:
+        raise InputError(f"{path}: USD cannot open it")
+    return stage
+
+
+def millimetres_per_unit(stage: Usd.Stage) -> float:
+    """Millimetres per stage unit (1 for usdjaw's own layers; USD's fallback is centimetres)."""
+    return UsdGeom.GetStageMetersPerUnit(stage) * 1000.0

@@ -1,0 +1,620 @@
+"""Posselt's envelope of motion as a smooth bijective map from the unit cube (paper §3.4).
+
+The envelope is stored as sheets of nodes on an ``(sx, sy)`` grid, in skull
+space (mm): ``posterior`` (``sz = 0``) and ``anterior`` (``sz = 1``), each of
+shape ``(ny + 1, nx + 1, 3)``. Row ``i`` holds the nodes at ``sy = i / ny``,
+column ``j`` those at ``sx = j / nx``; the rows are the left-to-right curves
+and the first and last columns the four corner curves of paper Fig. 4. The
+last row of every sheet is the bottom point B (widest opening): the bottom
+face of the cube collapses onto it.
+
+The map is the tensor-product interpolating spline through the nodes::
+
+    p(s) = sum_k Z_k(sz) S_k(sx, sy),     S_k(sx, sy) = sum_ij Y_i(sy) X_j(sx) G[k, i, j]
+
+where ``X_j``, ``Y_i`` are the cardinal functions of the C2 cubic spline with
+not-a-knot ends through uniform nodes (a grid node *is* a point of the
+envelope, and a boundary curve depends only on its own row or column), and
+``Z_k`` the Lagrange polynomials through the sheets at ``sz = k / (K - 1)``.
+With the two sheets alone (``K = 2``) this is the ruled volume of the paper,
+``p = (1 - sz) P(sx, sy) + sz A(sx, sy)``.
+
+Extension: optional ``middle`` sheets (``K = 4`` in the fit) make the
+back-to-front curves cubic instead of straight. A straight ruling cannot hug
+the top face: the teeth surface rises from the retruded contact P to a ridge
+at the intercuspal position about 1 mm ahead of it and then drops by the
+overbite along the incisal guidance, so the chord from P to the protruded
+contact passes ~0.8 mm below the neutral chin point, which every corpus visits.
+
+Outside the cube the map is continued to first order from the nearest point
+of the cube, ``p(s) = p(c) + J(c) (s - c)`` with ``c = clip(s, 0, 1)``: C1,
+invertible near the envelope and linear far from it, so :meth:`Envelope.sliders`
+returns unclamped coordinates for points outside (``s`` outside
+``[0, 1]^3``) and ``points(sliders(q)) == q`` everywhere.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.interpolate import make_interp_spline
+from scipy.spatial import cKDTree
+
+from usdjaw.errors import InputError
+
+__all__ = ["Envelope", "MIN_INTERVALS", "spline_basis"]
+
+#: Fewest grid intervals along sx and sy: the cubic spline needs four nodes.
+MIN_INTERVALS = 3
+
+_INSIDE_EPS = 1e-9  # slack on the cube's faces: s within it counts as inside (round-off of the inverse)
+_PIN_TOL = 1e-9  # relative: how far the bottom-row nodes may differ from one another
+_GAUSS_POINTS = 5  # per cell and axis: exact for det J of a tricubic cell (degree <= 9 per axis)
+_NEWTON_ITERATIONS = 40
+_POINTS_PER_CELL_LOOP = 512  # above this many points per cell on average, evaluate cell by cell
+_GATHER_CHUNK = 8192  # points per chunk when gathering cell coefficients (bounds memory)
+_PROJECT_ITERATIONS = 40
+
+
+@functools.lru_cache(maxsize=None)
+def _cardinal_pieces(intervals: int) -> np.ndarray:
+    """Power-basis coefficients of the interpolating spline's cardinal functions.
+
+    The spline through ``intervals + 1`` uniform nodes has degree
+    ``min(3, intervals)`` (cubic with not-a-knot ends, or the interpolating
+    polynomial for fewer nodes), so it is one polynomial on each node interval.
+
+    Returns
+    -------
+    pieces : ndarray, shape (intervals, degree + 1, intervals + 1)
+        On interval ``k``, with ``tau = t * intervals - k`` in [0, 1], the
+        spline through node values ``g`` is ``sum_a tau**a * (pieces[k, a] @ g)``.
+    """
+    nodes = np.linspace(0.0, 1.0, intervals + 1)
+    degree = min(3, intervals)
+    spline = make_interp_spline(nodes, np.eye(intervals + 1), k=degree)
+    h = 1.0 / intervals
+    pieces = np.empty((intervals, degree + 1, intervals + 1))
+    for a in range(degree + 1):
+        pieces[:, a, :] = spline.derivative(a)(nodes[:-1]) * h**a / math.factorial(a) if a else spline(nodes[:-1])
+    return pieces
+
+
+def spline_basis(t: ArrayLike, intervals: int) -> np.ndarray:
+    """Dense cardinal basis of the envelope's interpolating spline along one axis.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Coordinates, clamped into [0, 1].
+    intervals : int
+        Number of node intervals (``nodes = intervals + 1``).
+
+    Returns
+    -------
+    basis : ndarray, shape (N, intervals + 1)
+        ``basis @ g`` is the spline through node values ``g`` at ``t``; rows sum to 1.
+    """
+    pieces = _cardinal_pieces(intervals)
+    t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
+    k = np.minimum((t * intervals).astype(np.intp), intervals - 1)
+    powers = _monomials(t * intervals - k, pieces.shape[1] - 1, 0, intervals)
+    return np.einsum("na,naj->nj", powers, pieces[k])
+
+
+def _monomials(tau: np.ndarray, degree: int, order: int, intervals: int) -> np.ndarray:
+    """``d^order / dt^order`` of ``tau**a``, a = 0..degree, with ``tau = t * intervals - k``; (N, degree + 1)."""
+    powers = np.zeros((len(tau), degree + 1))
+    if order <= degree:
+        powers[:, order] = 1.0
+    for a in range(order + 1, degree + 1):
+        powers[:, a] = powers[:, a - 1] * tau
+    for a in range(order, degree + 1):
+        powers[:, a] *= math.perm(a, order) * float(intervals) ** order
+    return powers
+
+
+class _PiecewiseVolume:
+    """The tensor spline of a node grid as one polynomial per cell, evaluated cell by cell.
+
+    Sorting the points by cell turns the evaluation into one small matrix
+    product per cell instead of gathering every point's 4 x 4 x 4 nodes,
+    which is what makes a million evaluations cheap.
+    """
+
+    def __init__(self, grid: np.ndarray) -> None:
+        k, rows, cols, _ = grid.shape
+        self.intervals = (cols - 1, rows - 1, k - 1)  # x, y, z
+        px, py, pz = (_cardinal_pieces(n) for n in self.intervals)
+        self.degrees = (px.shape[1] - 1, py.shape[1] - 1, pz.shape[1] - 1)
+        nx, ny, nz = self.intervals
+        # Per cell: x powers against (z power, y power, coordinate), so that a cell's values are
+        # one BLAS product with its x powers followed by a short weighted sum.
+        coef = np.einsum("zcl,lijd->zcijd", pz, grid)  # one axis at a time: the fused einsum is naive
+        coef = np.einsum("ybi,zcijd->zcybjd", py, coef)
+        coef = np.einsum("xaj,zcybjd->zyxacbd", px, coef)
+        self.coef = np.ascontiguousarray(coef.reshape(nz * ny * nx, px.shape[1], -1))
+
+    def locate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cell index (N,) and local coordinates in [0, 1] (3, N) of points ``s`` (N, 3) in the cube."""
+        cell = np.zeros(len(s), dtype=np.intp)
+        tau = np.empty((3, len(s)))
+        for axis in (2, 1, 0):  # row-major cell index over (z, y, x)
+            n = self.intervals[axis]
+            scaled = s[:, axis] * n
+            k = np.minimum(scaled.astype(np.intp), n - 1)  # s >= 0, so truncation is floor
+            np.subtract(scaled, k, out=tau[axis])
+            cell = cell * n + k
+        return cell, tau
+
+    def evaluate(self, s: np.ndarray, orders: tuple[tuple[int, int, int], ...]) -> list[np.ndarray]:
+        """Partial derivatives of the map at points ``s`` (N, 3) inside the cube.
+
+        ``orders`` lists derivative orders ``(ox, oy, oz)``; returns one (N, 3)
+        array per entry, ``(0, 0, 0)`` being the value. Many points per cell
+        are evaluated cell by cell (one matrix product each); few points, by
+        gathering each point's cell coefficients (no per-cell Python loop).
+        """
+        if len(s) >= _POINTS_PER_CELL_LOOP * len(self.coef):
+            return self._evaluate_by_cell(s, orders)
+        out = [np.empty((len(s), 3)) for _ in orders]
+        for start in range(0, len(s), _GATHER_CHUNK):
+            chunk = slice(start, start + _GATHER_CHUNK)
+            cell, tau = self.locate(s[chunk])
+            for target, values in zip(out, self._evaluate_cells(self.coef[cell], tau, orders)):
+                target[chunk] = values
+        return out
+
+    def _evaluate_cells(self, coef: np.ndarray, tau: np.ndarray, orders) -> list[np.ndarray]:
+        """Values for points with their own cell coefficients ``coef`` (n, dx + 1, m) and ``tau`` (3, n)."""
+        n = tau.shape[1]
+        dx, dy, dz = self.degrees
+        powers: dict[tuple[int, int], np.ndarray] = {}
+        result = []
+        for ox, oy, oz in orders:
+            for key, degree in (((0, ox), dx), ((1, oy), dy), ((2, oz), dz)):
+                if key not in powers:
+                    powers[key] = _monomials(tau[key[0]], degree, key[1], self.intervals[key[0]])
+            u, v, w = powers[0, ox], powers[1, oy], powers[2, oz]
+            zy = (w[:, :, None] * v[:, None, :]).reshape(n, -1)
+            if coef.ndim == 2:  # one cell for all points
+                along_x = (u @ coef).reshape(n, -1, 3)
+            else:
+                along_x = np.einsum("na,nam->nm", u, coef).reshape(n, -1, 3)
+            result.append(np.einsum("nkd,nk->nd", along_x, zy))
+        return result
+
+    def _evaluate_by_cell(self, s: np.ndarray, orders) -> list[np.ndarray]:
+        cell, _ = self.locate(s)
+        # Few cells: a 16-bit key lets numpy's stable sort use radix sort.
+        order = np.argsort(cell.astype(np.int16) if len(self.coef) < 2**15 else cell, kind="stable")
+        cell, tau = self.locate(np.take(s, order, axis=0))
+        starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
+        stops = np.r_[starts[1:], len(cell)]
+        out = [np.empty((len(cell), 3)) for _ in orders]
+        for a, b in zip(starts, stops):
+            for target, values in zip(out, self._evaluate_cells(self.coef[cell[a]], tau[:, a:b], orders)):
+                target[a:b] = values
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(len(order))
+        return [np.take(values, inverse, axis=0) for values in out]
+
+
+_VALUE = (0, 0, 0)
+_FIRST = ((1, 0, 0), (0, 1, 0), (0, 0, 1))
+_MIXED = {(0, 1): (1, 1, 0), (0, 2): (1, 0, 1), (1, 2): (0, 1, 1)}
+
+
+def _as_sheet(array: ArrayLike, name: str) -> np.ndarray:
+    arr = np.array(array, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise InputError(f"Envelope {name} must have shape (ny + 1, nx + 1, 3); got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"Envelope {name} contains NaN or infinite nodes; refit the envelope")
+    return arr
+
+
+def _as_vectors(values: ArrayLike, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
+    """Coerce ``(..., 3)`` input to finite (N, 3) float64; also return the leading shape."""
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.ndim == 0 or arr.shape[-1] != 3:
+        raise InputError(f"{name} must have shape (..., 3); got {arr.shape}")
+    flat = arr.reshape(-1, 3)
+    if not np.all(np.isfinite(flat)):
+        bad = int(np.flatnonzero(~np.isfinite(flat).all(axis=1))[0])
+        raise InputError(f"{name} entry {bad} is not finite: {flat[bad].tolist()}; pass finite values")
+    return flat, arr.shape[:-1]
+
+
+def _solve3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``a^-1 b`` for (N, 3, 3) and (N, 3)."""
+    return np.linalg.solve(a, b[..., None])[..., 0]
+
+
+class Envelope:
+    """Posselt's envelope of motion: a smooth bijective map from the unit cube to chin positions.
+
+    Parameters
+    ----------
+    posterior, anterior : array_like, shape (ny + 1, nx + 1, 3)
+        Nodes of the ``sz = 0`` (back) and ``sz = 1`` (front) sheets, skull
+        space, mm; row ``i`` at ``sy = i / ny``, column ``j`` at ``sx = j / nx``
+        (``sx = 0`` the subject's far left, +X). Every node of the last row
+        of both sheets is the bottom point B. ``nx, ny >= 3``.
+    middle : array_like, shape (M, ny + 1, nx + 1, 3), optional
+        Interior sheets at ``sz = (m + 1) / (M + 1)`` (see the module
+        docstring); their last rows are B too. None: the ruled volume.
+
+    Raises
+    ------
+    InputError
+        On a wrong shape, non-finite nodes or a bottom row that is not one point.
+    """
+
+    def __init__(self, posterior: ArrayLike, anterior: ArrayLike, middle: ArrayLike | None = None) -> None:
+        post, ant = _as_sheet(posterior, "posterior"), _as_sheet(anterior, "anterior")
+        sheets = [post]
+        if middle is not None:
+            mid = np.array(middle, dtype=np.float64)
+            if mid.ndim != 4 or mid.shape[1:] != post.shape:
+                raise InputError(f"Envelope middle must have shape (M, {', '.join(map(str, post.shape))}); got {mid.shape}")
+            sheets.extend(_as_sheet(m, f"middle[{k}]") for k, m in enumerate(mid))
+        if ant.shape != post.shape:
+            raise InputError(f"Envelope anterior has shape {ant.shape} but posterior {post.shape}; they must match")
+        sheets.append(ant)
+        grid = np.stack(sheets)
+        ny, nx = post.shape[0] - 1, post.shape[1] - 1
+        if min(nx, ny) < MIN_INTERVALS:
+            raise InputError(f"Envelope sheets need at least {MIN_INTERVALS + 1} rows and columns; got {post.shape[:2]}")
+        bottom = grid[:, -1].reshape(-1, 3)
+        spread = np.abs(bottom - bottom[0]).max()
+        if spread > _PIN_TOL * max(1.0, np.abs(grid).max()):
+            raise InputError(
+                f"Envelope: the last row (sy = 1) of every sheet must be the single bottom point B; its nodes "
+                f"differ by up to {spread:.3g} mm. Set them all to B"
+            )
+        grid[:, -1] = bottom[0]
+        grid.setflags(write=False)
+        self._grid = grid
+        self._volume = _PiecewiseVolume(grid)
+        self._scale = float(np.ptp(grid.reshape(-1, 3), axis=0).max())
+
+    # ------------------------------------------------------------------ data
+    @property
+    def posterior(self) -> np.ndarray:
+        """Nodes of the back sheet (sz = 0), (ny + 1, nx + 1, 3), read-only."""
+        return self._grid[0]
+
+    @property
+    def anterior(self) -> np.ndarray:
+        """Nodes of the front sheet (sz = 1), (ny + 1, nx + 1, 3), read-only."""
+        return self._grid[-1]
+
+    @property
+    def middle(self) -> np.ndarray | None:
+        """Interior sheets (M, ny + 1, nx + 1, 3), or None for the ruled volume."""
+        return self._grid[1:-1] if len(self._grid) > 2 else None
+
+    @property
+    def sheets(self) -> np.ndarray:
+        """All sheets back to front, (K, ny + 1, nx + 1, 3), read-only."""
+        return self._grid
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """Grid intervals ``(ny, nx)``."""
+        return self._grid.shape[1] - 1, self._grid.shape[2] - 1
+
+    @property
+    def bottom(self) -> np.ndarray:
+        """The bottom point B (3,), where the face sy = 1 collapses."""
+        return self._grid[0, -1, 0].copy()
+
+    # ------------------------------------------------------------------ forward map
+    def points(self, s: ArrayLike) -> np.ndarray:
+        """Chin positions of unit-cube coordinates.
+
+        Parameters
+        ----------
+        s : array_like, shape (..., 3)
+            ``[sx, sy, sz]``; outside the cube the first-order continuation
+            is evaluated (the rig clamps controls, this map does not).
+
+        Returns
+        -------
+        p : ndarray, shape (..., 3)
+            Skull space, mm.
+        """
+        flat, shape = _as_vectors(s, "s")
+        return self._extended(flat, jacobian=False)[0].reshape(shape + (3,))
+
+    def jacobian(self, s: ArrayLike) -> np.ndarray:
+        """``dp / ds``: columns ``d/dsx, d/dsy, d/dsz``.
+
+        Parameters
+        ----------
+        s : array_like, shape (..., 3)
+
+        Returns
+        -------
+        jacobian : ndarray, shape (..., 3, 3)
+            mm per unit of s.
+        """
+        flat, shape = _as_vectors(s, "s")
+        return self._extended(flat, jacobian=True)[1].reshape(shape + (3, 3))
+
+    def _extended(self, s: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Value (N, 3) and optionally Jacobian (N, 3, 3) of the continued map at (N, 3) ``s``."""
+        out = np.flatnonzero(_outside_cube(s))
+        c = np.minimum(np.maximum(s, 0.0), 1.0) if out.size else s
+        d = s - c
+        if not jacobian:
+            p = self._volume.evaluate(c, (_VALUE,))[0]
+            if out.size:
+                jac_out = np.stack(self._volume.evaluate(c[out], _FIRST), axis=-1)
+                p[out] += np.einsum("nij,nj->ni", jac_out, d[out])
+            return p, None
+        values = self._volume.evaluate(c, (_VALUE,) + _FIRST)
+        p, jac = values[0], np.stack(values[1:], axis=-1)
+        if out.size:
+            p[out] += np.einsum("nij,nj->ni", jac[out], d[out])
+            if True:
+                mixed = self._volume.evaluate(c[out], tuple(_MIXED.values()))
+                j_out = jac[out]
+                for (a, b), h in zip(_MIXED, mixed):
+                    # Moving along an inside axis a changes the continued term J_b d_b (and vice versa).
+                    j_out[:, :, a] += h * (d[out, b] * (d[out, a] == 0.0))[:, None]
+                    j_out[:, :, b] += h * (d[out, a] * (d[out, b] == 0.0))[:, None]
+                jac[out] = j_out
+        return p, jac if jacobian else None
+
+    # ------------------------------------------------------------------ inverse
+    @functools.cached_property
+    def _start_table(self) -> tuple[cKDTree, np.ndarray]:
+        """Dense (s, p) samples, a little beyond the cube, for Newton's starting guesses."""
+        side = np.linspace(-0.1, 1.1, 25)
+        sy = np.linspace(-0.1, 1.05, 47)
+        s = np.stack(np.meshgrid(side, sy, side, indexing="ij"), axis=-1).reshape(-1, 3)
+        p = self._extended(s, jacobian=False)[0]
+        return cKDTree(p), s
+
+    def sliders(self, p: ArrayLike, guess: ArrayLike | None = None) -> np.ndarray:
+        """Unit-cube coordinates of chin positions (the inverse map), not clamped.
+
+        Damped Newton (Levenberg-Marquardt per point) with the analytic
+        Jacobian, started from ``guess`` or the nearest sample of a dense table.
+
+        Parameters
+        ----------
+        p : array_like, shape (..., 3)
+            Skull space, mm.
+        guess : array_like, shape (..., 3), optional
+            Starting coordinates, e.g. the previous frame's (a warm start).
+
+        Returns
+        -------
+        s : ndarray, shape (..., 3)
+            Inside ``[0, 1]^3`` for points inside the envelope; outside it for
+            points outside (first-order continuation). Near the bottom point B,
+            where the cube's bottom face collapses, the coordinates of points
+            outside are ill-conditioned (``sx``, ``sz`` move little there).
+        """
+        q, shape = _as_vectors(p, "p")
+        return self._invert(q, self._start(q, guess)).reshape(shape + (3,))
+
+    def _start(self, q: np.ndarray, guess: ArrayLike | None) -> np.ndarray:
+        """Starting coordinates (N, 3): ``guess`` if given, else the nearest table sample."""
+        if guess is not None:
+            s0, _ = _as_vectors(guess, "guess")
+            if s0.shape != q.shape:
+                raise InputError(f"guess must have the shape of p, {q.shape}; got {s0.shape}")
+            return s0
+        tree, table = self._start_table
+        return table[tree.query(q)[1]]
+
+    def _invert(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Solve ``p(s) = q`` for (N, 3) ``q`` from the guess ``s`` (N, 3).
+
+        Levenberg-Marquardt per point. The damping has a floor relative to
+        the largest curvature, and steps are capped, because at the collapsed
+        bottom face two columns of the Jacobian vanish: there the coordinates
+        along them stay put instead of running away.
+        """
+        s = s.copy()
+        p, jac = self._extended(s, jacobian=True)
+        r = p - q
+        cost = np.einsum("ni,ni->n", r, r)
+        damping = np.full(len(q), 1e-6)
+        tol = (1e-12 * self._scale) ** 2
+        done = cost <= tol
+        for _ in range(_NEWTON_ITERATIONS):
+            act = np.flatnonzero(~done)
+            if act.size == 0:
+                break
+            step = _lm_step(jac[act], r[act], damping[act], np.zeros((act.size, 3), dtype=bool))
+            trial = s[act] + step
+            p_try, j_try = self._extended(trial, jacobian=True)
+            r_try = p_try - q[act]
+            c_try = np.einsum("ni,ni->n", r_try, r_try)
+            good = c_try < cost[act]
+            idx = act[good]
+            s[idx], r[idx], jac[idx], cost[idx] = trial[good], r_try[good], j_try[good], c_try[good]
+            damping[idx] = np.maximum(damping[idx] * 0.1, 1e-12)
+            damping[act[~good]] *= 8.0
+            small = np.abs(step).max(axis=1) < 1e-13
+            done[act] = (cost[act] <= tol) | (small & good) | (damping[act] > 1e8)
+        return s
+
+    # ------------------------------------------------------------------ inside / projection
+    def contains(self, p: ArrayLike, tol_mm: float = 0.0) -> np.ndarray:
+        """Whether chin positions lie in the envelope (or within ``tol_mm`` of it).
+
+        Parameters
+        ----------
+        p : array_like, shape (..., 3)
+        tol_mm : float
+            Distance (mm) outside the envelope still accepted.
+
+        Returns
+        -------
+        inside : ndarray of bool, shape (...,)
+        """
+        if not (np.isfinite(tol_mm) and tol_mm >= 0.0):
+            raise InputError(f"contains: tol_mm must be a finite number >= 0; got {tol_mm!r}")
+        q, shape = _as_vectors(p, "p")
+        s = self._invert(q, self._start(q, None))
+        inside = _in_cube(s)
+        if tol_mm > 0.0 and not inside.all():
+            out = np.flatnonzero(~inside)
+            closest = self._closest(q[out], s[out])[1]
+            inside[out] = np.linalg.norm(closest - q[out], axis=1) <= tol_mm
+        return inside.reshape(shape)
+
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Closest point of the envelope; inside points are returned unchanged.
+
+        Outside points are projected by a bound-constrained Gauss-Newton
+        (Levenberg-Marquardt) on ``|p(s) - q|^2`` over ``s`` in the cube,
+        started from the clamped inverse: a local closest point, which is the
+        global one for points near the envelope.
+
+        Parameters
+        ----------
+        p : array_like, shape (..., 3)
+
+        Returns
+        -------
+        projected : ndarray, shape (..., 3)
+        was_inside : ndarray of bool, shape (...,)
+        """
+        q, shape = _as_vectors(p, "p")
+        s, projected, inside = self.closest_sliders(q)
+        return projected.reshape(shape + (3,)), inside.reshape(shape)
+
+    def closest_sliders(self, p: ArrayLike, guess: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Coordinates in the cube of the closest envelope points (what the rig drives for a chin point).
+
+        Parameters
+        ----------
+        p : array_like, shape (N, 3)
+        guess : array_like, shape (N, 3), optional
+            Starting coordinates for the inverse.
+
+        Returns
+        -------
+        s : ndarray, shape (N, 3)
+            In ``[0, 1]^3``; for inside points the exact inverse.
+        projected : ndarray, shape (N, 3)
+            ``points(s)``, except that inside points are returned unchanged.
+        inside : ndarray of bool, shape (N,)
+        """
+        q, _ = _as_vectors(p, "p")
+        s = self._invert(q, self._start(q, guess))
+        inside = _in_cube(s)
+        projected = q.copy()
+        out = np.flatnonzero(~inside)
+        if out.size:
+            s[out], projected[out] = self._closest(q[out], s[out])
+        return np.clip(s, 0.0, 1.0), projected, inside
+
+    def _closest(self, q: np.ndarray, s_guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local minimiser of ``|p(s) - q|`` over the cube for (N, 3) ``q``: its s and points, (N, 3) each."""
+        s = np.clip(s_guess, 0.0, 1.0)
+        p, jac = self._extended(s, jacobian=True)
+        r = p - q
+        cost = np.einsum("ni,ni->n", r, r)
+        damping = np.full(len(q), 1e-4)
+        done = np.zeros(len(q), dtype=bool)
+        for _ in range(_PROJECT_ITERATIONS):
+            act = np.flatnonzero(~done)
+            if act.size == 0:
+                break
+            j, sa = jac[act], s[act]
+            grad = np.einsum("nki,nk->ni", j, r[act])
+            # Coordinates held on a face by a gradient pushing out of the cube are fixed (active set).
+            fixed = ((sa <= 0.0) & (grad > 0.0)) | ((sa >= 1.0) & (grad < 0.0))
+            step = _lm_step(j, r[act], damping[act], fixed)
+            trial = np.clip(sa + step, 0.0, 1.0)
+            p_try, j_try = self._extended(trial, jacobian=True)
+            r_try = p_try - q[act]
+            c_try = np.einsum("ni,ni->n", r_try, r_try)
+            good = c_try < cost[act]
+            idx = act[good]
+            moved = np.abs(trial[good] - sa[good]).max(axis=1)
+            s[idx], r[idx], jac[idx], cost[idx] = trial[good], r_try[good], j_try[good], c_try[good]
+            damping[idx] = np.maximum(damping[idx] * 0.1, 1e-12)
+            damping[act[~good]] *= 8.0
+            done[idx[moved < 1e-13]] = True
+            done[act[damping[act] > 1e8]] = True
+        return s, self._extended(s, jacobian=False)[0]
+
+    # ------------------------------------------------------------------ measures
+    def volume(self) -> float:
+        """Volume (mm^3): Gauss-Legendre quadrature of ``|det J|`` over the cube, per cell.
+
+        Five points per cell and axis integrate a cell's polynomial ``det J``
+        exactly where it does not change sign.
+        """
+        nodes, weights = np.polynomial.legendre.leggauss(_GAUSS_POINTS)
+        nodes, weights = 0.5 * (nodes + 1.0), 0.5 * weights
+        nx, ny, nz = self._volume.intervals
+        axes = [((np.arange(n)[:, None] + nodes) / n).ravel() for n in (nx, ny, nz)]
+        wts = [np.tile(weights / n, n) for n in (nx, ny, nz)]
+        s = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        w = np.einsum("i,j,k->ijk", *wts).ravel()
+        det = np.linalg.det(self._jacobian_inside(s))
+        return float(np.abs(det) @ w)
+
+    def bijectivity_check(self, n: int = 20) -> float:
+        """Smallest ``det J`` (mm^3) over an ``n^3`` grid of the cube with ``sy <= 0.95``.
+
+        Positive means the map preserves orientation everywhere sampled (no
+        fold); the collapsed bottom face (sy = 1) is excluded by design.
+        """
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise InputError(f"bijectivity_check: n must be an integer >= 2; got {n!r}")
+        side = np.linspace(0.0, 1.0, n)
+        s = np.stack(np.meshgrid(side, np.linspace(0.0, 0.95, n), side, indexing="ij"), axis=-1).reshape(-1, 3)
+        return float(np.linalg.det(self._jacobian_inside(s)).min())
+
+    def _jacobian_inside(self, s: np.ndarray) -> np.ndarray:
+        return np.stack(self._volume.evaluate(s, _FIRST), axis=-1)
+
+    def __repr__(self) -> str:
+        ny, nx = self.resolution
+        return f"Envelope(resolution=({ny}, {nx}), sheets={len(self._grid)}, bottom={np.round(self.bottom, 3).tolist()})"
+
+
+_MAX_STEP = 0.25  # largest Newton step in s per iteration (trust region)
+_DAMPING_FLOOR = 1e-9  # relative to the largest diagonal entry of J^T J
+
+
+def _lm_step(jac: np.ndarray, r: np.ndarray, damping: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt steps ``-(J^T J + D)^-1 J^T r`` for (N, 3, 3) ``jac``, (N, 3) ``r``.
+
+    ``D`` is the Marquardt diagonal scaled by ``damping`` (N,) with a floor, so
+    a vanishing Jacobian column gives a zero step, not a huge one; coordinates
+    flagged in ``fixed`` (N, 3) do not move; steps are capped at ``_MAX_STEP``.
+    """
+    free = ~fixed
+    jtj = np.einsum("nki,nkj->nij", jac, jac) * (free[:, :, None] & free[:, None, :])
+    grad = np.einsum("nki,nk->ni", jac, r) * free
+    diag = np.einsum("nii->ni", jtj)
+    floor = _DAMPING_FLOOR * diag.max(axis=1, keepdims=True) + 1e-300
+    lhs = jtj + (damping[:, None] * diag + floor)[:, :, None] * np.eye(3) + fixed[:, :, None] * np.eye(3)
+    step = -_solve3(lhs, grad)
+    size = np.abs(step).max(axis=1, keepdims=True)
+    return step * np.minimum(1.0, _MAX_STEP / np.maximum(size, 1e-300))
+
+
+def _outside_cube(s: np.ndarray, eps: float = 0.0) -> np.ndarray:
+    """Whether each (N, 3) ``s`` lies outside ``[-eps, 1 + eps]^3``; column-wise, which is faster than axis reductions."""
+    lo, hi = -eps, 1.0 + eps
+    return (s[:, 0] < lo) | (s[:, 0] > hi) | (s[:, 1] < lo) | (s[:, 1] > hi) | (s[:, 2] < lo) | (s[:, 2] > hi)
+
+
+def _in_cube(s: np.ndarray) -> np.ndarray:
+    return np.all((s >= -_INSIDE_EPS) & (s <= 1.0 + _INSIDE_EPS), axis=-1)
