@@ -207,8 +207,8 @@ def write_character(
     path: os.PathLike | str,
     vertices_mandible: ArrayLike,
     faces_mandible: ArrayLike,
-    vertices_skull: ArrayLike,
-    faces_skull: ArrayLike,
+    vertices_skull: ArrayLike | None,
+    faces_skull: ArrayLike | None,
     rig: RigData,
     bijectivity: tuple[ArrayLike, ArrayLike] | None = None,
     fps: float = DEFAULT_FPS,
@@ -223,8 +223,8 @@ def write_character(
         Output ``.usda`` (or ``.usdc``); refused when it exists unless ``force``.
     vertices_mandible, faces_mandible : array-like, (V, 3) and (F, k)
         Mandible mesh, neutral pose, skull space, mm.
-    vertices_skull, faces_skull : array-like, (V, 3) and (F, k)
-        Skull (maxilla) mesh, skull space, mm.
+    vertices_skull, faces_skull : array-like, (V, 3) and (F, k), or None
+        Skull (maxilla) mesh, skull space, mm; None leaves the skull out.
     rig : RigData
     bijectivity : (points (M, 3), values (M,)), optional
         See :func:`define_rig_guides`.
@@ -255,7 +255,9 @@ def write_character(
     root = UsdSkel.Root.Define(stage, _ROOT)
     Usd.ModelAPI(root).SetKind(Kind.Tokens.component)
     skeleton = define_skeleton(stage, SKELETON_PATH, rig.frame)
-    bind_rigid(define_mesh(stage, SKULL_PATH, vertices_skull, faces_skull).GetPrim(), skeleton, JOINTS.index("skull"))
+    if vertices_skull is not None:
+        skull = define_mesh(stage, SKULL_PATH, vertices_skull, faces_skull)
+        bind_rigid(skull.GetPrim(), skeleton, JOINTS.index("skull"))
     bind_rigid(
         define_mesh(stage, MANDIBLE_PATH, vertices_mandible, faces_mandible).GetPrim(), skeleton, JOINTS.index(DEFAULT_JOINT)
     )

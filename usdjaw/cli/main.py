@@ -14,10 +14,12 @@ __all__ = ["COMMANDS", "main"]
 COMMANDS = {
     "demo": ("usdjaw.cli.demo", "whole pipeline on the built-in synthetic subject"),
     "synth": ("usdjaw.cli.synth", "write a synthetic TMJ subject (corpus, landmarks, meshes, take)"),
-    "fit": ("usdjaw.cli.fit", "fit a jaw rig to a corpus of poses"),
+    "fit": ("usdjaw.cli.fit", "fit a jaw rig to a corpus of poses (-o RIG.usda for the empirical rig)"),
+    "pose": ("usdjaw.cli.pose", "query a rig's poses for a slider or chin track (CSV)"),
+    "bake": ("usdjaw.cli.bake", "bake a slider/chin track or the rig's control curves into a SkelAnimation layer"),
+    "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
     "validate": ("usdjaw.cli.validate", "check a USD file: UsdValidation plus the JawRig rules; exit 1 on errors"),
     "plugin-path": ("usdjaw.cli.plugin_path", "print what to put in PXR_PLUGINPATH_NAME for usdview and DCCs"),
-    "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
 }
 
 

@@ -49,7 +49,7 @@ def write_fit_outputs(
         "frame": [[float(v) for v in row] for row in fit.frame],
         "error": result.stats.to_dict(),
         "error_metric": f"weighted mean vertex distance, weight 1 at the condyles to {FRONT_WEIGHT:g} at the chin",
-        "cost": fit.cost,
+        "cost": fit.cost if np.isfinite(fit.cost) else None,
         "solver": fit.report,
         "usdjaw": __version__,
         "inputs": provenance,

@@ -15,13 +15,16 @@ __all__ = ["TRACK_COLUMNS", "read_track", "write_track"]
 TRACK_COLUMNS = {"sliders": ("sx", "sy", "sz"), "chin": ("x", "y", "z")}
 
 
-def read_track(path: os.PathLike | str, kind: str) -> tuple[np.ndarray, np.ndarray]:
+def read_track(path: os.PathLike | str, kind: str, contiguous: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Read a track CSV.
 
     Parameters
     ----------
     path : path-like
     kind : {"sliders", "chin"}
+    contiguous : bool
+        Require whole, consecutive frame numbers (a bake must not silently
+        interpolate over a hole in the track).
 
     Returns
     -------
@@ -68,6 +71,16 @@ def read_track(path: os.PathLike | str, kind: str) -> tuple[np.ndarray, np.ndarr
     if np.any(np.diff(frames_arr) <= 0):
         line = int(np.flatnonzero(np.diff(frames_arr) <= 0)[0]) + 3
         raise TrackError(f"{path}: frames must increase strictly; line {line} does not")
+    if contiguous:
+        if not np.all(frames_arr == np.round(frames_arr)):
+            raise TrackError(f"{path}: frame numbers must be whole numbers")
+        gaps = np.flatnonzero(np.diff(frames_arr) != 1)
+        if len(gaps):
+            first = int(frames_arr[gaps[0]]) + 1
+            raise TrackError(
+                f"{path}: frames {first}..{int(frames_arr[gaps[0] + 1]) - 1} are missing "
+                f"({len(gaps)} gap(s)); give every frame"
+            )
     return frames_arr, np.asarray(values, dtype=np.float64)
 
 

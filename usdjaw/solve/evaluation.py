@@ -19,6 +19,7 @@ __all__ = [
     "RigEvaluation",
     "fit_and_evaluate",
     "held_out_errors",
+    "evaluate_empirical",
 ]
 
 
@@ -141,3 +142,29 @@ def held_out_errors(
         poses, _ = empirical.pose_from_chin(chin)
         out["empirical"] = weighted_vertex_error(poses, take, v, weights)
     return out
+
+
+def evaluate_empirical(rig, poses: ArrayLike, landmarks: dict[str, np.ndarray], vertices: ArrayLike | None = None) -> RigEvaluation:
+    """The empirical rig driven by a corpus's own chin points, as a :class:`RigEvaluation`.
+
+    ``fit.params`` are Phi(p_f) and ``fit.poses`` the rig's poses; the cost is
+    the Eq. 9 value ``1/2 sum |r|^2`` of the rig fit's residual.
+    """
+    target = np.asarray(poses, dtype=np.float64)
+    frame0 = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
+    chin = transform_points(target, landmarks["chin"])
+    rig_poses, _ = rig.pose_from_chin(chin)
+    points = proxy_mandible_points(landmarks) if vertices is None else np.asarray(vertices, float)
+    weights = vertex_weights(points, frame0, landmarks["chin"])
+    errors = weighted_vertex_error(rig_poses, target, points, weights)
+    fit = TraditionalFit(
+        rig="empirical",
+        frame=rig.frame,
+        origin_init=frame0[:3, 3].copy(),
+        params=rig.manifold.params(rig.envelope.project(chin)[0]),
+        poses=rig_poses,
+        cost=float("nan"),
+        iterations=0,
+        report=f"RBF manifold, {len(rig.manifold.centers)} centres",
+    )
+    return RigEvaluation(fit=fit, errors=errors, stats=error_stats(errors))

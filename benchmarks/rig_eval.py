@@ -1,0 +1,99 @@
+"""Speed and accuracy of the empirical rig, against scipy's RBFInterpolator as the peer.
+
+Prints, for 9,000 frames of the default synthetic subject:
+- the full empirical-rig fit time (target <= 15 s);
+- batched sliders -> pose and chin -> pose throughput (target >= 1,000,000 poses/s on 2 cores);
+- single-query latency, median of 2,000 calls (target <= 50 us);
+- chin -> pose accuracy on the held-out take, and the same accuracy and speed for
+  ``scipy.interpolate.RBFInterpolator`` fitted on the same (chin point, Theta) pairs.
+
+    python benchmarks/rig_eval.py [--frames 9000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def timed(fn, *args, repeat: int = 3):
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=9000)
+    parser.add_argument("--queries", type=int, default=1_000_000)
+    args = parser.parse_args()
+
+    from scipy.interpolate import RBFInterpolator
+
+    from usdjaw.capture.synthetic.subject import make_subject
+    from usdjaw.solve.empirical_fit import fit_empirical_rig
+    from usdjaw.solve.evaluation import error_stats
+    from usdjaw.solve.frame import jaw_frame
+    from usdjaw.solve.traditional import fit_traditional
+    from usdjaw.solve.transforms import matrix_from_rig_params, transform_points
+    from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+
+    subject = make_subject(frames=args.frames, seed=0)
+    lm = subject.landmarks
+    vertices = np.asarray(subject.mandible.vertices)
+
+    t0 = time.perf_counter()
+    rig = fit_empirical_rig(subject.corpus_poses, lm)
+    fit_seconds = time.perf_counter() - t0
+
+    rng = np.random.default_rng(1)
+    sliders = rng.random((args.queries, 3))
+    chin_q = rig.chin_from_sliders(sliders)
+    t_sliders, _ = timed(rig.pose_from_sliders, sliders)
+    t_chin, _ = timed(rig.pose_from_chin, chin_q)
+
+    singles = []
+    for s in sliders[:2000]:
+        t = time.perf_counter()
+        rig.pose_from_sliders(s)
+        singles.append(time.perf_counter() - t)
+    latency_us = float(np.median(singles) * 1e6)
+
+    take = subject.take.poses
+    chin_take = transform_points(take, lm["chin"])
+    frame0 = jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"])
+    weights = vertex_weights(vertices, frame0, lm["chin"])
+    ours, _ = rig.pose_from_chin(chin_take)
+    ours_err = error_stats(weighted_vertex_error(ours, take, vertices, weights))
+
+    # The peer: scipy's RBF interpolation of Theta over the same chin points.
+    reach = float(np.linalg.norm(lm["chin"] - frame0[:3, 3]))
+    six = fit_traditional(subject.corpus_poses, frame0, "6dof", rotation_scale=reach)
+    chin_corpus = transform_points(six.poses, lm["chin"])
+    t0 = time.perf_counter()
+    peer = RBFInterpolator(chin_corpus, six.params, neighbors=64, smoothing=1e-3, kernel="thin_plate_spline")
+    peer_fit = time.perf_counter() - t0
+    peer_poses = matrix_from_rig_params(peer(chin_take), six.frame)
+    peer_err = error_stats(weighted_vertex_error(peer_poses, take, vertices, weights))
+    n_peer = min(args.queries, 100_000)
+    t_peer, _ = timed(lambda q: matrix_from_rig_params(peer(q), six.frame), chin_q[:n_peer], repeat=1)
+
+    print(f"empirical rig, {args.frames} frames of the default synthetic subject, {args.queries} queries")
+    print(f"  full fit: {fit_seconds:.2f} s (target <= 15 s); {rig.stats.get('centers')} centres")
+    print(f"  sliders -> pose: {args.queries / t_sliders:,.0f} poses/s (target >= 1,000,000)")
+    print(f"  chin -> pose:    {args.queries / t_chin:,.0f} poses/s (incl. projection onto the envelope)")
+    print(f"  single query (sliders -> pose): median {latency_us:.1f} us (target <= 50 us)")
+    print("  held-out take, chin -> pose, weighted vertex error (mm):")
+    print(f"    usdjaw empirical rig     mean {ours_err.mean_mm:.4f}  p95 {ours_err.p95_mm:.4f}  max {ours_err.max_mm:.4f}")
+    print(f"    scipy RBFInterpolator    mean {peer_err.mean_mm:.4f}  p95 {peer_err.p95_mm:.4f}  max {peer_err.max_mm:.4f}")
+    print(f"  scipy RBFInterpolator: fit {peer_fit:.2f} s, {n_peer / t_peer:,.0f} poses/s "
+          f"-> usdjaw chin -> pose is {(args.queries / t_chin) / (n_peer / t_peer):.1f}x its throughput")
+
+
+if __name__ == "__main__":
+    main()

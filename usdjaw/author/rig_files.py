@@ -1,0 +1,113 @@
+"""The empirical rig as a USD asset: :class:`EmpiricalJawRig` <-> character files."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from pxr import Usd
+
+from usdjaw.author.character import write_character
+from usdjaw.author.rig_prim import RigData, find_jaw_rigs, read_jaw_rig
+from usdjaw.author.stage import open_stage
+from usdjaw.errors import InputError
+from usdjaw.solve.empirical import EmpiricalJawRig
+from usdjaw.solve.envelope import Envelope
+from usdjaw.solve.manifold import RBFManifold
+
+__all__ = ["rig_data", "rig_from_data", "open_rig", "load_rig", "write_rig_asset"]
+
+
+def rig_data(rig: EmpiricalJawRig, corpus_sha256: str = "", source: dict | None = None) -> RigData:
+    """The arrays a JawRig prim stores for ``rig``."""
+    env = rig.envelope
+    return RigData(
+        frame=rig.frame,
+        reference_point=rig.reference_point,
+        posterior=env.posterior,
+        anterior=env.anterior,
+        middle=env.middle,
+        centers=rig.manifold.centers,
+        sigmas=rig.manifold.sigmas,
+        weights=rig.manifold.weights,
+        fit_stats=dict(rig.stats),
+        corpus_sha256=corpus_sha256,
+        source=dict(source or {}),
+    )
+
+
+def rig_from_data(data: RigData) -> EmpiricalJawRig:
+    """Rebuild the rig from a prim's arrays (exact: they are stored as doubles)."""
+    return EmpiricalJawRig(
+        frame=np.array(data.frame),
+        reference_point=np.array(data.reference_point),
+        envelope=Envelope(data.posterior, data.anterior, data.middle),
+        manifold=RBFManifold(data.centers, data.sigmas, data.weights),
+        stats=dict(data.fit_stats),
+    )
+
+
+def open_rig(path: os.PathLike | str, prim_path: str | None = None) -> tuple[Usd.Stage, Usd.Prim, EmpiricalJawRig]:
+    """Open a layer and read its JawRig (the only one, or the one at ``prim_path``).
+
+    Raises
+    ------
+    InputError
+        When the layer does not open, holds no JawRig, several without
+        ``prim_path``, or a malformed one.
+    """
+    stage = open_stage(path)
+    if prim_path is not None:
+        prim = stage.GetPrimAtPath(prim_path)
+        if not prim or prim not in find_jaw_rigs(stage):
+            raise InputError(f"{path}: no JawRig prim at {prim_path}")
+    else:
+        rigs = find_jaw_rigs(stage)
+        if not rigs:
+            raise InputError(f"{path}: no JawRig prim; fit one with 'usdjaw fit ... -o RIG.usda'")
+        if len(rigs) > 1:
+            names = ", ".join(str(p.GetPath()) for p in rigs)
+            raise InputError(f"{path}: several JawRig prims ({names}); name one with --prim")
+        prim = rigs[0]
+    return stage, prim, rig_from_data(read_jaw_rig(prim))
+
+
+def load_rig(path: os.PathLike | str, prim_path: str | None = None) -> EmpiricalJawRig:
+    """The :class:`EmpiricalJawRig` stored in a USD file."""
+    return open_rig(path, prim_path)[2]
+
+
+def write_rig_asset(
+    path: os.PathLike | str,
+    rig: EmpiricalJawRig,
+    mandible,
+    skull=None,
+    bijectivity: tuple[np.ndarray, np.ndarray] | None = None,
+    corpus_sha256: str = "",
+    source: dict | None = None,
+    force: bool = False,
+    fps: float = 24.0,
+):
+    """Write the character asset for a fitted rig.
+
+    Parameters
+    ----------
+    path : path-like
+    rig : EmpiricalJawRig
+    mandible, skull : trimesh.Trimesh-like (``vertices``, ``faces``); skull optional
+    bijectivity : (points (M, 3), values (M,)), optional
+        Eq. 15 per corpus chin point, shown as a primvar on the guides.
+    corpus_sha256, source : provenance
+    force : bool
+    fps : float
+    """
+    sv, sf = (None, None) if skull is None else (skull.vertices, skull.faces)
+    comment = (
+        f"usdjaw {rig.stats.get('usdjaw', '')} empirical jaw rig fitted on "
+        f"{source.get('corpus', 'a corpus') if source else 'a corpus'} "
+        f"({rig.stats.get('frames', '?')} frames, {len(rig.manifold.centers)} RBF centres)"
+    )
+    return write_character(
+        path, mandible.vertices, mandible.faces, sv, sf, rig_data(rig, corpus_sha256, source),
+        bijectivity=bijectivity, fps=fps, force=force, comment=comment,
+    )

@@ -1,0 +1,109 @@
+"""Fitting the empirical rig to a corpus (paper §5, §5.1).
+
+1. The 6-DOF rig fit (Eq. 8) gives the jaw frame C(o) and Theta_f per frame.
+2. The chin points ``p_f = J_f p`` give Posselt's envelope.
+3. RBF centres spread uniformly over the envelope's volume; their number is
+   chosen by held-out error unless given; Phi is fitted on (p_f, Theta_f).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from usdjaw import __version__
+from usdjaw.errors import FitError
+from usdjaw.solve.empirical import EmpiricalJawRig
+from usdjaw.solve.envelope import Envelope
+from usdjaw.solve.envelope_fit import fit_envelope
+from usdjaw.solve.frame import jaw_frame
+from usdjaw.solve.manifold import CENTER_COUNTS, choose_center_count, fit_manifold, uniform_centers
+from usdjaw.solve.traditional import fit_traditional
+from usdjaw.solve.transforms import transform_points
+
+__all__ = ["sample_envelope", "fit_empirical_rig"]
+
+
+def sample_envelope(envelope: Envelope, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Points uniformly distributed over the envelope's volume.
+
+    Uniform slider values are not uniform in space (the cube's bottom face
+    collapses to one point), so they are thinned by rejection with
+    probability proportional to ``|det dp/ds|``.
+
+    Returns
+    -------
+    points : ndarray, shape (n, 3)
+    """
+    out, have = [], 0
+    while have < n:
+        s = rng.random((max(4 * n, 1024), 3))
+        det = np.abs(np.linalg.det(envelope.jacobian(s)))
+        keep = rng.random(len(s)) * det.max() < det
+        out.append(envelope.points(s[keep]))
+        have += int(keep.sum())
+    return np.concatenate(out)[:n]
+
+
+def fit_empirical_rig(
+    poses: ArrayLike,
+    landmarks: dict[str, np.ndarray],
+    *,
+    resolution: tuple[int, int] = (12, 12),
+    n_centers: int | None = None,
+    candidates: tuple[int, ...] = CENTER_COUNTS,
+    seed: int = 0,
+    progress: bool = False,
+) -> EmpiricalJawRig:
+    """Fit an :class:`EmpiricalJawRig` to captured jaw poses.
+
+    Parameters
+    ----------
+    poses : array-like, shape (F, 4, 4)
+        Jaw poses relative to the skull.
+    landmarks : dict
+        ``condyle_left``, ``condyle_right``, ``chin`` (3,) mm, neutral pose.
+    resolution : (int, int)
+        Envelope grid (ny, nx).
+    n_centers : int, optional
+        RBF centres; chosen among ``candidates`` by held-out error when omitted.
+    candidates : tuple of int
+    seed : int
+        Seeds the centre placement and the held-out split.
+    progress : bool
+
+    Returns
+    -------
+    EmpiricalJawRig
+    """
+    lm = {k: np.asarray(v, dtype=np.float64) for k, v in landmarks.items()}
+    frame0 = jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"])
+    reach = float(np.linalg.norm(lm["chin"] - frame0[:3, 3]))
+    six = fit_traditional(poses, frame0, "6dof", rotation_scale=reach, progress=progress)
+    chin = transform_points(six.poses, lm["chin"])
+    envelope = fit_envelope(chin, six.frame, resolution, progress=progress)
+    rng = np.random.default_rng(seed)
+    sample = sample_envelope(envelope, 20000, rng)
+    held_out = {}
+    if n_centers is None:
+        n_centers, held_out = choose_center_count(
+            chin, six.params, six.frame, sample, candidates, rng=np.random.default_rng(seed), rotation_scale=reach
+        )
+    if n_centers > len(chin) // 4:
+        raise FitError(
+            f"{n_centers} RBF centres need at least {4 * n_centers} corpus frames, got {len(chin)}; "
+            "use fewer centres or capture more frames"
+        )
+    centers = uniform_centers(sample, n_centers, np.random.default_rng(seed))
+    manifold = fit_manifold(chin, six.params, six.frame, centers, rotation_scale=reach, progress=progress)
+    stats = {
+        "usdjaw": __version__,
+        "frames": int(len(chin)),
+        "centers": int(n_centers),
+        "held_out_error_by_centers": {str(k): float(v) for k, v in held_out.items()},
+        "envelope_resolution": list(resolution),
+        "envelope_volume_mm3": float(envelope.volume()),
+    }
+    return EmpiricalJawRig(
+        frame=six.frame, reference_point=lm["chin"], envelope=envelope, manifold=manifold, stats=stats
+    )
