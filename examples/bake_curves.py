@@ -15,8 +15,9 @@ import argparse
 from pathlib import Path
 
 import usdjaw  # registers the JawRig schema
-from pxr import Sdf, Ts, Usd, UsdSkel
+from pxr import Ts, Usd, UsdSkel
 
+from usdjaw.author.stage import create_layer, write_layer
 from usdjaw.cli import bake
 
 # (frame, value) keys: open wide and close, drifting to the left and forward.
@@ -28,10 +29,10 @@ KEYS = {
 
 
 def write_curve_layer(rig_asset: Path, path: Path) -> Path:
-    layer = Sdf.Layer.CreateNew(str(path))
-    layer.subLayerPaths.append(str(Path("./") / rig_asset.name) if rig_asset.parent == path.parent else str(rig_asset))
+    # usdjaw's layer metadata (mm, Y up, fps): a bare Sdf layer would say centimetres.
+    layer = create_layer("Character", f"jaw curves over {rig_asset.name} (examples/bake_curves.py)")
+    layer.subLayerPaths.append(f"./{rig_asset.name}")
     stage = Usd.Stage.Open(layer)
-    stage.SetEditTarget(layer)
     rig = stage.GetPrimAtPath("/Character/Rig")
     for name, keys in KEYS.items():
         spline = Ts.Spline("double")
@@ -43,8 +44,7 @@ def write_curve_layer(rig_asset: Path, path: Path) -> Path:
             spline.SetKnot(knot)
         rig.GetAttribute(name).SetSpline(spline)
     rig.GetAttribute("jaw:controlMode").Set("sliders")
-    layer.Save()
-    return path
+    return write_layer(layer, path, force=True)
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -54,10 +54,8 @@ def main(argv: list[str] | None = None) -> Path:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
-    curves = args.out / "curves.usda"
-    if curves.exists():
-        curves.unlink()
-    write_curve_layer(args.rig.resolve(), curves)
+    # The curve layer sits beside the rig asset so that it can sublayer it by a relative path.
+    curves = write_curve_layer(args.rig.resolve(), args.rig.resolve().parent / "curves.usda")
     anim = args.out / "anim.usda"
     if bake.main([str(curves), "--from-controls", "-o", str(anim), "--force"]) != 0:
         raise SystemExit("bake failed")
