@@ -41,6 +41,7 @@ __all__ = [
     "TRADITIONAL_RIGS",
     "ORIGIN_PRIOR_WEIGHT",
     "ROTATION_SCALE_MM",
+    "SolverProgress",
     "TraditionalFit",
     "rig_dofs",
     "min_frames",
@@ -328,7 +329,7 @@ class _OriginPrior(pyceres.CostFunction):
         return True
 
 
-class _Interrupt(pyceres.IterationCallback):
+class SolverProgress(pyceres.IterationCallback):
     """Turns Ctrl-C into a clean solver abort, and reports progress."""
 
     def __init__(self, progress):
@@ -471,7 +472,7 @@ def _solve_origin(
         from tqdm import tqdm
 
         bar = tqdm(total=max_iterations, desc=f"fit {rig}", unit="it", leave=False, disable=None)
-    callback = _Interrupt(bar)
+    callback = SolverProgress(bar)
     options.callbacks = [callback]
 
     def on_sigint(signum, frame_):
