@@ -31,7 +31,9 @@ KEYS = {
 def write_curve_layer(rig_asset: Path, path: Path) -> Path:
     # usdjaw's layer metadata (mm, Y up, fps): a bare Sdf layer would say centimetres.
     layer = create_layer("Character", f"jaw curves over {rig_asset.name} (examples/bake_curves.py)")
-    layer.subLayerPaths.append(f"./{rig_asset.name}")
+    # An anonymous layer resolves nothing relative, so compose with the absolute
+    # path and store the relative one, which keeps the pair movable.
+    layer.subLayerPaths.append(str(rig_asset))
     stage = Usd.Stage.Open(layer)
     rig = stage.GetPrimAtPath("/Character/Rig")
     for name, keys in KEYS.items():
@@ -44,6 +46,7 @@ def write_curve_layer(rig_asset: Path, path: Path) -> Path:
             spline.SetKnot(knot)
         rig.GetAttribute(name).SetSpline(spline)
     rig.GetAttribute("jaw:controlMode").Set("sliders")
+    layer.subLayerPaths[0] = f"./{rig_asset.name}"
     return write_layer(layer, path, force=True)
 
 
