@@ -25,7 +25,7 @@ def test_top_level_help_lists_commands(capsys):
     assert main_cmd.main(["nope"]) == 2
 
 
-@pytest.mark.parametrize("command", ["demo", "synth", "fit"])
+@pytest.mark.parametrize("command", sorted(main_cmd.COMMANDS))
 def test_every_command_has_help(command):
     proc = run_cli(command, "--help")
     assert proc.returncode == 0, proc.stderr

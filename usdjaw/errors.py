@@ -14,6 +14,7 @@ __all__ = [
     "LandmarkError",
     "MeshError",
     "TrackError",
+    "CaptureError",
     "FitError",
     "OutputExistsError",
     "UsdjawWarning",
@@ -42,6 +43,10 @@ class MeshError(InputError):
 
 class TrackError(InputError):
     """A slider or chin track CSV is malformed."""
+
+
+class CaptureError(InputError):
+    """Capture images, cameras, cube layout or calibration views are missing, malformed or insufficient."""
 
 
 class FitError(UsdjawError):

@@ -1,0 +1,137 @@
+"""Speed and accuracy of marker-cube tracking on full-size renders (8 cameras, 1920x1200).
+
+Renders ``--frames`` frames of the synthetic subject (frame 0 neutral), then
+
+* bare ``cv2.aruco.ArucoDetector.detectMarkers`` (default parameters) on the 8 images of each frame;
+* the tracker in one process, per frame split into detection (with sub-pixel
+  corners), pose solve (multi-view corner least squares) and photometric
+  refinement (Eq. 4), from its own timers;
+* the whole pipeline (image reading included) over a ``--workers`` process pool, wall clock per frame;
+* cube pose and jaw vertex errors against the ground truth.
+
+With ``--calibration`` it also renders ``--views`` ChArUco views and reports
+the calibration's RMS and camera errors (rigid Kabsch alignment of the centres).
+
+Targets (issue 6): pipeline <= 0.5 s per frame on 2 cores with 2 workers and
+<= 1.5x bare detection; cube errors <= 0.02 mm / 0.02 deg; jaw <= 0.03 mm;
+calibration RMS <= 0.2 px, centres <= 0.1 mm, orientations <= 0.02 deg.
+
+    python benchmarks/capture.py [--frames 8] [--workers 2] [--calibration] [--views 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def main() -> None:
+    from usdjaw.capture.geometry import pose_difference
+    from usdjaw.capture.images import read_grey, scan_images
+    from usdjaw.capture.render import (
+        BoardSpec,
+        board_target,
+        calibration_board_poses,
+        default_session,
+        head_motion,
+        render_calibration,
+        render_sequence,
+    )
+    from usdjaw.capture.synthetic.subject import make_subject
+    from usdjaw.capture.track import Tracker, track
+    from usdjaw.solve.frame import jaw_frame
+    from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--calibration", action="store_true")
+    ap.add_argument("--views", type=int, default=64)
+    args = ap.parse_args()
+
+    subject = make_subject("human_a", 60, 0, take_frames=max(60, 4 * args.frames), noise=False)
+    renderer = default_session(subject.landmarks, scale=args.scale)
+    skull = head_motion(args.frames, np.random.default_rng(1))
+    jaw = subject.take.poses[::4][: args.frames].copy()
+    jaw[0] = np.eye(4)
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        paths = render_sequence(Path(tmp) / "seq", renderer, skull, jaw)
+        cam = renderer.cameras[0]
+        print(f"rendered {args.frames} frames x 8 cameras of {cam.width}x{cam.height} "
+              f"in {time.perf_counter() - t:.1f} s")
+        index = scan_images(paths["images"])
+        frames = [{c.name: read_grey(index[c.name][f])[0] for c in renderer.cameras} for f in range(args.frames)]
+
+        bare = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+        t = time.perf_counter()
+        for imgs in frames:
+            for img in imgs.values():
+                bare.detectMarkers(img)
+        t_bare = (time.perf_counter() - t) / args.frames
+
+        tracker = Tracker(renderer.cameras, renderer.layout)
+        parts = {"detect": 0.0, "pose": 0.0, "photometric": 0.0}
+        t = time.perf_counter()
+        for f, imgs in enumerate(frames):
+            for k, v in tracker.track_frame(f, imgs).seconds.items():
+                parts[k] += v
+        t_one = (time.perf_counter() - t) / args.frames
+
+        t = time.perf_counter()
+        track(paths["images"], renderer.cameras, renderer.layout, 0, workers=1)
+        t_serial = (time.perf_counter() - t) / args.frames
+        t = time.perf_counter()
+        result = track(paths["images"], renderer.cameras, renderer.layout, 0, workers=args.workers)
+        t_pool = (time.perf_counter() - t) / args.frames
+
+        print("\nper frame (8 images), seconds:")
+        print(f"  bare detectMarkers (default parameters)  {t_bare:7.3f}")
+        print(f"  tracker, 1 process: detection            {parts['detect'] / args.frames:7.3f}")
+        print(f"                      pose solve           {parts['pose'] / args.frames:7.3f}")
+        print(f"                      photometric          {parts['photometric'] / args.frames:7.3f}")
+        print(f"                      total                {t_one:7.3f}  ({t_one / t_bare:.1f}x bare)")
+        print(f"  track(), 1 process, wall clock           {t_serial:7.3f}  ({t_serial / t_bare:.1f}x bare; "
+              "includes reading PNGs)")
+        print(f"  track(), {args.workers} workers, wall clock          {t_pool:7.3f}  ({t_pool / t_bare:.1f}x bare; "
+              "includes reading PNGs and process start-up)")
+
+        truth = np.load(paths["truth"])
+        print("\ncube pose error, mean / max over frames:")
+        for i, cube in enumerate(renderer.layout.cubes):
+            dt, dr = pose_difference(result.cube_poses[cube.name], truth["cube_poses"][:, i])
+            corner = np.stack([r.cubes[cube.name].corner_pose for r in result.results])
+            ct, cr = pose_difference(corner, truth["cube_poses"][:, i])
+            print(f"  {cube.name:<12} photometric {dt.mean():.4f} / {dt.max():.4f} mm, {dr.mean():.4f} / "
+                  f"{dr.max():.4f} deg   corners only {ct.mean():.4f} mm, {cr.mean():.4f} deg")
+        lm = subject.landmarks
+        v = np.asarray(subject.mandible.vertices, float)
+        w = vertex_weights(v, jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"]), lm["chin"])
+        err = weighted_vertex_error(result.jaw, jaw[result.frames], v, w)
+        print(f"jaw weighted vertex error: mean {err.mean():.4f} mm, max {err.max():.4f} mm "
+              f"({len(result.frames)} frames)")
+
+        if args.calibration:
+            from usdjaw.capture.calibrate import calibrate, compare_cameras
+
+            spec = BoardSpec()
+            poses = calibration_board_poses(renderer.cameras, board_target(lm), spec, args.views,
+                                            np.random.default_rng(0))
+            cpaths = render_calibration(Path(tmp) / "cal", renderer, spec, poses)
+            t = time.perf_counter()
+            cal = calibrate(cpaths["images"], spec)
+            print(f"\ncalibration from {args.views} views in {time.perf_counter() - t:.1f} s "
+                  f"({cal.rejected} corners rejected); errors after rigid alignment of the centres:")
+            for name, e in compare_cameras(cal.cameras, renderer.cameras).items():
+                print(f"  {name:<10} RMS {cal.rms[name]:.4f} px  centre {e['centre_mm']:.4f} mm  "
+                      f"rotation {e['rotation_deg']:.5f} deg")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,216 @@
+"""Marker-cube tracking against the renderer's ground truth, and its robustness cases."""
+
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+import capture_fixtures as cf
+from usdjaw.capture.geometry import pose_difference
+from usdjaw.capture.render import image_path, render_sequence
+from usdjaw.capture.rig_layout import load_cameras, load_cubes
+from usdjaw.capture.track import TrackOptions, assemble, track
+from usdjaw.cli.capture import main
+from usdjaw.errors import CaptureError
+from usdjaw.io.corpus import load_corpus
+
+
+@pytest.fixture(scope="module")
+def moving(tmp_path_factory):
+    paths = cf.render_moving(tmp_path_factory.mktemp("moving"))
+    cams, layout = load_cameras(paths["cameras"]), load_cubes(paths["cubes"])
+    return paths, cams, layout, np.load(paths["truth"])
+
+
+@pytest.fixture(scope="module")
+def tracked(moving):
+    paths, cams, layout, _ = moving
+    return track(paths["images"], cams, layout, 0)
+
+
+def test_cube_poses_meet_the_targets(moving, tracked):
+    _, _, layout, truth = moving
+    for i, cube in enumerate(layout.cubes):
+        dt, dr = pose_difference(tracked.cube_poses[cube.name], truth["cube_poses"][:, i])
+        assert dt.mean() <= 0.02 and dr.mean() <= 0.02, (cube.name, dt, dr)
+
+
+def test_jaw_poses_meet_the_target(moving, tracked):
+    _, jaw = cf.sequence_poses()
+    assert tracked.frames.tolist() == list(range(cf.FRAMES)) and not tracked.left_out
+    np.testing.assert_allclose(tracked.jaw[0], np.eye(4), atol=1e-12)  # the neutral frame defines the offsets
+    assert cf.jaw_vertex_error(tracked.jaw, jaw[tracked.frames]).mean() <= 0.03
+    # The skull is found where it is in the world (the cube file's registration gives skull space).
+    skull, _ = cf.sequence_poses()
+    dt, dr = pose_difference(tracked.skull, skull)
+    assert dt.max() < 0.02 and dr.max() < 0.02
+
+
+def test_quality_log_is_filled(tracked):
+    for r in tracked.results:
+        for cube, q in r.cubes.items():
+            assert q.tags >= 4 and q.views >= 3, (r.frame, cube)
+            assert q.rms_px < 1.0 and q.photo_rms < 10.0, (r.frame, cube, q)
+
+
+def test_photometric_refinement_lowers_jitter(tmp_path):
+    skull, jaw = cf.sequence_poses(frames=5, static=True)
+    paths = render_sequence(tmp_path, cf.renderer(), skull, jaw)
+    cams, layout = load_cameras(paths["cameras"]), load_cubes(paths["cubes"])
+    corners = track(paths["images"], cams, layout, 0, options=TrackOptions(photometric=False))
+    refined = track(paths["images"], cams, layout, 0)
+    # Frame 0 is the neutral pose; frames 1-4 hold one pose under fresh sensor noise.
+    for cube in layout.cubes:
+        jitter = [np.linalg.norm(r.cube_poses[cube.name][1:, :3, 3].std(0)) for r in (corners, refined)]
+        assert jitter[1] * 2.0 <= jitter[0], (cube.name, jitter)
+
+
+def _copy(paths, dest):
+    shutil.copytree(paths["images"], dest, symlinks=True)
+    return dest
+
+
+def test_robustness_cases(moving, tmp_path):
+    paths, cams, layout, truth = moving
+    root = _copy(paths, tmp_path / "images")
+    r = cf.renderer()
+    skull, jaw = cf.sequence_poses()
+    bone = {"skull": skull, "jaw": skull @ jaw}
+    cube_poses = np.stack([bone[c.bone] @ c.pose_in_bone for c in layout.cubes], 1)
+    # Frame 1: a whole camera missing.
+    image_path(root, "front_a", 1).unlink()
+    # Frame 2: a corrupt image.
+    image_path(root, "left_a", 2).write_bytes(b"\x89PNG garbage")
+    # Frame 3: tags occluded in some views (a finger over the lower-left cube in three cameras).
+    for name in ("front_a", "front_b", "below_a"):
+        cam = next(c for c in cams if c.name == name)
+        img = cv2.imread(str(image_path(root, name, 3)), cv2.IMREAD_GRAYSCALE)
+        c3 = cube_poses[3, 2, :3, 3] @ cam.R.T + cam.t
+        u, v = (cam.K @ (c3 / c3[2]))[:2].astype(int)
+        cv2.circle(img, (u, v), 45, 40, -1)
+        cv2.imwrite(str(image_path(root, name, 3)), img)
+    # Frame 4: one skull cube not seen at all (moved far out of every view).
+    moved = cube_poses[4].copy()
+    moved[1, :3, 3] += 500.0
+    for name, img in r.render_cubes(moved, 4).items():
+        cv2.imwrite(str(image_path(root, name, 4)), img)
+    # Frame 5: no jaw cube seen: the frame must be left out, not invented.
+    moved = cube_poses[5].copy()
+    moved[2:, :3, 3] += 500.0
+    for name, img in r.render_cubes(moved, 5).items():
+        cv2.imwrite(str(image_path(root, name, 5)), img)
+
+    res = track(root, cams, layout, 0)
+    assert res.frames.tolist() == [0, 1, 2, 3, 4]
+    assert res.left_out == {5: "jaw not seen (no cube of the bone tracked)"}
+    problems = {r.frame: " ".join(r.problems) for r in res.results}
+    assert "camera front_a: missing image" in problems[1]
+    assert "camera left_a: unreadable image" in problems[2]
+    assert res.results[4].cubes["skull_right"].pose is None
+    assert np.isnan(res.cube_poses["skull_right"][4]).all()
+    occluded = res.results[3].cubes["jaw_left"]
+    assert occluded.views < tracked_views(res, "jaw_left")
+    err = cf.jaw_vertex_error(res.jaw, jaw[res.frames])
+    assert err.max() <= 0.05, err
+    for k, cube in enumerate(layout.cubes):
+        seen = ~np.isnan(res.cube_poses[cube.name][:, 0, 0])
+        dt, dr = pose_difference(res.cube_poses[cube.name][seen], truth["cube_poses"][seen, k])
+        assert dt.max() <= 0.03 and dr.max() <= 0.05, (cube.name, dt, dr)
+
+
+def tracked_views(res, cube: str) -> int:
+    """Most views any frame saw the cube in."""
+    return max(r.cubes[cube].views for r in res.results)
+
+
+def test_a_cube_unseen_at_the_neutral_frame_is_refused(moving, tmp_path):
+    paths, cams, layout, _ = moving
+    results = track(paths["images"], cams, layout, 0, options=TrackOptions(photometric=False)).results
+    results[0].cubes["jaw_right"].pose = None
+    with pytest.raises(CaptureError, match="neutral frame 0: cube\\(s\\) jaw_right not seen"):
+        assemble(results, layout, 0)
+    with pytest.raises(CaptureError, match="neutral frame 99 has no images"):
+        track(paths["images"], cams, layout, 99)
+
+
+def test_cli_track_with_workers(moving, tracked, tmp_path, capsys):
+    paths, _, _, _ = moving
+    out = tmp_path / "corpus.npz"
+    argv = ["track", str(paths["images"]), "--cameras", str(paths["cameras"]), "--cubes", str(paths["cubes"]),
+            "--neutral", "0", "-o", str(out), "--workers", "2", "--quiet"]
+    assert main(argv) == 0
+    assert f"{cf.FRAMES} of {cf.FRAMES} frames tracked" in capsys.readouterr().out
+    corpus = load_corpus(out)
+    # Chunks in two processes give the same poses as one process (up to the solver's tolerance).
+    np.testing.assert_allclose(corpus.poses, tracked.jaw, atol=1e-6)
+    log = (tmp_path / "corpus_quality.csv").read_text().splitlines()
+    assert log[0].startswith("frame,status,reason,skull_left_tags")
+    assert len(log) == cf.FRAMES + 1 and all(",ok," in line for line in log[1:])
+
+
+def test_motion_blur_is_tracked_or_reported(moving, tmp_path):
+    """Jaw cubes sweeping during the exposure: a pose near mid-exposure, or a reported untrusted cube."""
+    paths, cams, layout, truth = moving
+    root = _copy(paths, tmp_path / "images")
+    r = cf.renderer()
+    # Frame 2: a 0.6 mm sweep (3 px of smear); frame 3: a 4 mm sweep (20 px), too much to trust.
+    for frame, travel in ((2, 0.6), (3, 4.0)):
+        poses = truth["cube_poses"][frame]
+        sweep = np.repeat(poses[None], 9, 0)
+        for k, dy in enumerate(np.linspace(-0.5 * travel, 0.5 * travel, 9)):
+            sweep[k, 2:, 1, 3] -= dy  # jaw cubes slide along world -Y (opening)
+        for name, img in r.render_cubes(sweep, frame).items():
+            cv2.imwrite(str(image_path(root, name, frame)), img)
+    res = track(root, cams, layout, 0)
+    mild, strong = res.results[2], res.results[3]
+    for k, cube in enumerate(layout.cubes[2:], start=2):
+        dt, _ = pose_difference(mild.cubes[cube.name].pose, truth["cube_poses"][2, k])
+        assert dt < 0.05, (cube.name, dt)
+        # The quality log shows it: the photometric residual is above a sharp frame's.
+        assert mild.cubes[cube.name].photo_rms > 1.2 * res.results[1].cubes[cube.name].photo_rms
+        obs = strong.cubes[cube.name]
+        if obs.pose is None:  # tags not found at all, or found but the pose not trusted (and said so)
+            assert obs.tags == 0 or f"cube {cube.name}:" in " ".join(strong.problems)
+        else:
+            assert pose_difference(obs.pose, truth["cube_poses"][3, k])[0] < 0.2
+    assert 2 in res.frames
+    assert 3 in res.frames or "jaw not seen" in res.left_out[3]
+
+
+def test_analytic_jacobians_match_finite_differences():
+    from usdjaw.capture.geometry import object_point_jacobian, project, project_points, robustify
+
+    rng = np.random.default_rng(4)
+    cam = np.array([0.1, -0.2, 0.3, 5.0, -3.0, 300.0, 1600, 1610, 480, 300, -0.1, 0.05, 0.001, -0.002, 0.01])
+    pts = rng.normal(0, 20, (7, 3))
+    uv, d_cam, d_pts = project(pts, cam, jacobian=True)
+    uv2, d_pts2 = project_points(pts, cam, jacobian=True)
+    np.testing.assert_allclose(uv2, uv, atol=1e-9)
+    np.testing.assert_allclose(d_pts2, d_pts, atol=1e-9)
+    h = 1e-6
+    num = np.stack([(project_points(pts + h * e, cam) - project_points(pts - h * e, cam)) / (2 * h)
+                    for e in np.eye(3)], axis=2)
+    np.testing.assert_allclose(d_pts, num, rtol=1e-5, atol=1e-5)
+    pose = np.array([0.3, -0.1, 0.2, 1.0, 2.0, 3.0])
+    _, d_pose = object_point_jacobian(pose, pts)
+    def world(p):
+        return object_point_jacobian(p, pts)[0]
+
+    num = np.stack([(world(pose + h * e) - world(pose - h * e)) / (2 * h) for e in np.eye(6)], axis=2)
+    np.testing.assert_allclose(d_pose, num, atol=1e-6)
+    # Per-point Huber: squared norms follow rho, and the Jacobian is exact (outliers included).
+    A = rng.normal(size=(7, 2, 3))
+    x = rng.normal(size=3)
+
+    def resid(x):
+        return robustify(np.einsum("ndp,p->nd", A, x) * 3.0, None, 1.0)[0]
+
+    e, J = robustify(np.einsum("ndp,p->nd", A, x) * 3.0, 3.0 * A, 1.0)
+    s = np.sum((np.einsum("ndp,p->nd", A, x) * 3.0) ** 2, axis=1)
+    np.testing.assert_allclose(np.sum(e**2, 1), np.where(s <= 1, s, 2 * np.sqrt(s) - 1), rtol=1e-12)
+    assert (s > 1).any() and (s <= 1).any()
+    num = np.stack([(resid(x + h * v) - resid(x - h * v)) / (2 * h) for v in np.eye(3)], axis=2)
+    np.testing.assert_allclose(J, num, atol=1e-6)
