@@ -42,9 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def write_report(out: Path, corpus, take, landmarks, vertices, n_centers=None, force=False, progress=True) -> dict:
-    """Fit, evaluate and write the report files; returns the ``errors.json`` content."""
-    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
+def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False) -> dict:
+    """Evaluate the rigs on the take and write the report files; returns the ``errors.json`` content.
+
+    ``rig`` is the empirical rig fitted on ``corpus``; the traditional rigs are fitted here.
+    """
     errors = held_out_errors(corpus.poses, take.poses, landmarks, vertices, empirical=rig)
     summary = {name: error_stats(e).to_dict() for name, e in errors.items()}
     chin = transform_points(corpus.poses, landmarks["chin"])
@@ -74,8 +76,8 @@ def run(args: argparse.Namespace) -> int:
     take = load_corpus(args.test)
     landmarks = load_landmarks(args.landmarks)
     vertices = load_mesh_vertices(args.mesh)
-    details = write_report(args.out, corpus, take, landmarks, vertices, args.centers, args.force,
-                           progress=not args.quiet)
+    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=args.centers, progress=not args.quiet)
+    details = write_report(args.out, rig, corpus, take, landmarks, vertices, args.force)
     if not args.quiet:
         print_table(details)
         print(f"report -> {args.out}")

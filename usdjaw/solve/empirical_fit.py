@@ -12,7 +12,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from usdjaw import __version__
-from usdjaw.errors import FitError
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
 from usdjaw.solve.envelope_fit import fit_envelope
@@ -88,11 +87,6 @@ def fit_empirical_rig(
     if n_centers is None:
         n_centers, held_out = choose_center_count(
             chin, six.params, six.frame, sample, candidates, rng=np.random.default_rng(seed), rotation_scale=reach
-        )
-    if n_centers > len(chin) // 4:
-        raise FitError(
-            f"{n_centers} RBF centres need at least {4 * n_centers} corpus frames, got {len(chin)}; "
-            "use fewer centres or capture more frames"
         )
     centers = uniform_centers(sample, n_centers, np.random.default_rng(seed))
     manifold = fit_manifold(chin, six.params, six.frame, centers, rotation_scale=reach, progress=progress)

@@ -15,28 +15,32 @@ The map is the tensor-product interpolating spline through the nodes::
 where ``X_j``, ``Y_i`` are the cardinal functions of the C2 cubic spline with
 not-a-knot ends through uniform nodes (a grid node *is* a point of the
 envelope, and a boundary curve depends only on its own row or column), and
-``Z_k`` the Lagrange polynomials through the sheets at ``sz = k / (K - 1)``.
-With the two sheets alone (``K = 2``) this is the ruled volume of the paper,
+``Z_k`` those of the interpolating spline through the K sheets at
+``sz = k / (K - 1)`` (degree ``min(3, K - 1)``, the same rule). With the two
+sheets alone (``K = 2``) this is the ruled volume of the paper,
 ``p = (1 - sz) P(sx, sy) + sz A(sx, sy)``.
 
-Extension: optional ``middle`` sheets (``K = 4`` in the fit) make the
-back-to-front curves cubic instead of straight. A straight ruling cannot hug
-the top face: the teeth surface rises from the retruded contact P to a ridge
-at the intercuspal position about 1 mm ahead of it and then drops by the
-overbite along the incisal guidance, so the chord from P to the protruded
-contact passes ~0.8 mm below the neutral chin point, which every corpus visits.
+Extension: optional ``middle`` sheets make the back-to-front curves cubic
+instead of straight (the fit uses three: two cubic pieces). A straight
+ruling cannot hug the top face: the teeth surface rises from the retruded
+contact P to a ridge at the intercuspal position about 1 mm ahead of it and
+then drops along the incisal guidance, so the chord from P to the protruded
+contact passes ~0.8 mm below the neutral chin point, which every corpus
+visits; containing it with straight chords would move the back or front
+contact node off its position or add a slab of volume over the whole top.
 
 Outside the cube the map is continued to first order from the nearest point
 of the cube, ``p(s) = p(c) + J(c) (s - c)`` with ``c = clip(s, 0, 1)``: C1,
 invertible near the envelope and linear far from it, so :meth:`Envelope.sliders`
 returns unclamped coordinates for points outside (``s`` outside
-``[0, 1]^3``) and ``points(sliders(q)) == q`` everywhere.
+``[0, 1]^3``) and ``points(sliders(q)) == q`` wherever the inverse exists.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -54,33 +58,66 @@ _INSIDE_EPS = 1e-9  # slack on the cube's faces: s within it counts as inside (r
 _PIN_TOL = 1e-9  # relative: how far the bottom-row nodes may differ from one another
 _GAUSS_POINTS = 5  # per cell and axis: exact for det J of a tricubic cell (degree <= 9 per axis)
 _NEWTON_ITERATIONS = 40
+_CONVERGED = 1e-9  # relative to the envelope's size: residual of a converged inverse
+_RETRIES = 3  # further starting samples for points whose inverse (or closest point) search fails
+_RETRY_DISTANCE = 1e-3  # relative to the size: a closest point this near needs no second search
 _POINTS_PER_CELL_LOOP = 512  # above this many points per cell on average, evaluate cell by cell
 _GATHER_CHUNK = 8192  # points per chunk when gathering cell coefficients (bounds memory)
 _PROJECT_ITERATIONS = 40
+_MAX_STEP = 0.25  # largest Newton step in s per iteration (trust region)
+_DAMPING_FLOOR = 1e-9  # relative to the largest diagonal entry of J^T J
+
+
+@dataclass(frozen=True)
+class _Axis:
+    """The interpolating spline along one axis of the grid, as polynomial pieces.
+
+    The spline through ``intervals + 1`` uniform nodes has degree
+    ``min(3, intervals)``: the C2 cubic with not-a-knot ends, or the
+    interpolating polynomial for fewer nodes. It is one polynomial per
+    knot interval (a piece); on piece ``p``, with ``tau = (t - breaks[p]) /
+    width[p]`` in [0, 1], the spline through node values ``g`` is
+    ``sum_a tau**a * (coefficients[p, a] @ g)``.
+    """
+
+    intervals: int
+    breaks: np.ndarray  # (P + 1,)
+    node_piece: np.ndarray  # (intervals,) the piece holding each node interval
+    coefficients: np.ndarray  # (P, degree + 1, intervals + 1)
+    node_start: np.ndarray  # (intervals,) start of each node interval's piece
+    node_scale: np.ndarray  # (intervals,) 1 / width of each node interval's piece
+
+    @property
+    def degree(self) -> int:
+        return self.coefficients.shape[1] - 1
+
+    @property
+    def pieces(self) -> int:
+        return len(self.coefficients)
+
+    def node_interval(self, t: np.ndarray) -> np.ndarray:
+        """Node interval (N,) of coordinates ``t`` in [0, 1]."""
+        return np.minimum((t * self.intervals).astype(np.intp), self.intervals - 1)  # t >= 0: truncation is floor
+
+    def locate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Piece (N,), local coordinate (N,) and ``d tau / d t`` (N,) of coordinates ``t`` in [0, 1]."""
+        k = self.node_interval(t)
+        scale = self.node_scale[k]
+        return self.node_piece[k], (t - self.node_start[k]) * scale, scale
 
 
 @functools.lru_cache(maxsize=None)
-def _cardinal_pieces(intervals: int) -> np.ndarray:
-    """Power-basis coefficients of the interpolating spline's cardinal functions.
-
-    The spline through ``intervals + 1`` uniform nodes has degree
-    ``min(3, intervals)`` (cubic with not-a-knot ends, or the interpolating
-    polynomial for fewer nodes), so it is one polynomial on each node interval.
-
-    Returns
-    -------
-    pieces : ndarray, shape (intervals, degree + 1, intervals + 1)
-        On interval ``k``, with ``tau = t * intervals - k`` in [0, 1], the
-        spline through node values ``g`` is ``sum_a tau**a * (pieces[k, a] @ g)``.
-    """
+def _axis(intervals: int) -> _Axis:
     nodes = np.linspace(0.0, 1.0, intervals + 1)
-    degree = min(3, intervals)
-    spline = make_interp_spline(nodes, np.eye(intervals + 1), k=degree)
-    h = 1.0 / intervals
-    pieces = np.empty((intervals, degree + 1, intervals + 1))
-    for a in range(degree + 1):
-        pieces[:, a, :] = spline.derivative(a)(nodes[:-1]) * h**a / math.factorial(a) if a else spline(nodes[:-1])
-    return pieces
+    spline = make_interp_spline(nodes, np.eye(intervals + 1), k=min(3, intervals))
+    breaks = np.unique(spline.t)
+    width = np.diff(breaks)
+    coefficients = np.stack(
+        [spline.derivative(a)(breaks[:-1]) * (width**a / math.factorial(a))[:, None] for a in range(spline.k + 1)],
+        axis=1,
+    )
+    node_piece = np.searchsorted(breaks, nodes[:-1], side="right") - 1
+    return _Axis(intervals, breaks, node_piece, coefficients, breaks[node_piece], 1.0 / width[node_piece])
 
 
 def spline_basis(t: ArrayLike, intervals: int) -> np.ndarray:
@@ -98,27 +135,29 @@ def spline_basis(t: ArrayLike, intervals: int) -> np.ndarray:
     basis : ndarray, shape (N, intervals + 1)
         ``basis @ g`` is the spline through node values ``g`` at ``t``; rows sum to 1.
     """
-    pieces = _cardinal_pieces(intervals)
-    t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
-    k = np.minimum((t * intervals).astype(np.intp), intervals - 1)
-    powers = _monomials(t * intervals - k, pieces.shape[1] - 1, 0, intervals)
-    return np.einsum("na,naj->nj", powers, pieces[k])
+    axis = _axis(intervals)
+    piece, tau, _ = axis.locate(np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0))
+    return np.einsum("na,naj->nj", _monomials(tau, axis.degree, 0, 1.0), axis.coefficients[piece])
 
 
-def _monomials(tau: np.ndarray, degree: int, order: int, intervals: int) -> np.ndarray:
-    """``d^order / dt^order`` of ``tau**a``, a = 0..degree, with ``tau = t * intervals - k``; (N, degree + 1)."""
+def _monomials(tau: np.ndarray, degree: int, order: int, scale) -> np.ndarray:
+    """``d^order / dt^order`` of ``tau**a``, a = 0..degree, where ``d tau / dt = scale``; (N, degree + 1).
+
+    ``scale`` is a number or one per point (N,).
+    """
     powers = np.zeros((len(tau), degree + 1))
     if order <= degree:
         powers[:, order] = 1.0
     for a in range(order + 1, degree + 1):
         powers[:, a] = powers[:, a - 1] * tau
+    factor = np.asarray(scale, dtype=np.float64) ** order
     for a in range(order, degree + 1):
-        powers[:, a] *= math.perm(a, order) * float(intervals) ** order
+        powers[:, a] *= math.perm(a, order) * factor
     return powers
 
 
 class _PiecewiseVolume:
-    """The tensor spline of a node grid as one polynomial per cell, evaluated cell by cell.
+    """The tensor spline of a node grid as one polynomial per cell (a product of pieces), evaluated cell by cell.
 
     Sorting the points by cell turns the evaluation into one small matrix
     product per cell instead of gathering every point's 4 x 4 x 4 nodes,
@@ -127,28 +166,30 @@ class _PiecewiseVolume:
 
     def __init__(self, grid: np.ndarray) -> None:
         k, rows, cols, _ = grid.shape
-        self.intervals = (cols - 1, rows - 1, k - 1)  # x, y, z
-        px, py, pz = (_cardinal_pieces(n) for n in self.intervals)
-        self.degrees = (px.shape[1] - 1, py.shape[1] - 1, pz.shape[1] - 1)
-        nx, ny, nz = self.intervals
+        self.axes = (_axis(cols - 1), _axis(rows - 1), _axis(k - 1))  # x, y, z
+        px, py, pz = (a.coefficients for a in self.axes)
         # Per cell: x powers against (z power, y power, coordinate), so that a cell's values are
         # one BLAS product with its x powers followed by a short weighted sum.
         coef = np.einsum("zcl,lijd->zcijd", pz, grid)  # one axis at a time: the fused einsum is naive
         coef = np.einsum("ybi,zcijd->zcybjd", py, coef)
         coef = np.einsum("xaj,zcybjd->zyxacbd", px, coef)
-        self.coef = np.ascontiguousarray(coef.reshape(nz * ny * nx, px.shape[1], -1))
+        self.coef = np.ascontiguousarray(coef.reshape(len(pz) * len(py) * len(px), px.shape[1], -1))
 
-    def locate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Cell index (N,) and local coordinates in [0, 1] (3, N) of points ``s`` (N, 3) in the cube."""
+    def cells(self, s: np.ndarray) -> np.ndarray:
+        """Cell (N,) of points ``s`` (N, 3) in the cube."""
         cell = np.zeros(len(s), dtype=np.intp)
-        tau = np.empty((3, len(s)))
-        for axis in (2, 1, 0):  # row-major cell index over (z, y, x)
-            n = self.intervals[axis]
-            scaled = s[:, axis] * n
-            k = np.minimum(scaled.astype(np.intp), n - 1)  # s >= 0, so truncation is floor
-            np.subtract(scaled, k, out=tau[axis])
-            cell = cell * n + k
-        return cell, tau
+        for i in (2, 1, 0):
+            cell = cell * self.axes[i].pieces + self.axes[i].node_piece[self.axes[i].node_interval(s[:, i])]
+        return cell
+
+    def locate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cell (N,), local coordinates in [0, 1] (3, N) and their scales (3, N) of points ``s`` (N, 3) in the cube."""
+        cell = np.zeros(len(s), dtype=np.intp)
+        tau, scale = np.empty((3, len(s))), np.empty((3, len(s)))
+        for i in (2, 1, 0):  # row-major cell index over (z, y, x)
+            piece, tau[i], scale[i] = self.axes[i].locate(s[:, i])
+            cell = cell * self.axes[i].pieces + piece
+        return cell, tau, scale
 
     def evaluate(self, s: np.ndarray, orders: tuple[tuple[int, int, int], ...]) -> list[np.ndarray]:
         """Partial derivatives of the map at points ``s`` (N, 3) inside the cube.
@@ -163,41 +204,42 @@ class _PiecewiseVolume:
         out = [np.empty((len(s), 3)) for _ in orders]
         for start in range(0, len(s), _GATHER_CHUNK):
             chunk = slice(start, start + _GATHER_CHUNK)
-            cell, tau = self.locate(s[chunk])
-            for target, values in zip(out, self._evaluate_cells(self.coef[cell], tau, orders)):
+            cell, tau, scale = self.locate(s[chunk])
+            for target, values in zip(out, self._evaluate_cells(self.coef[cell], tau, scale, orders)):
                 target[chunk] = values
         return out
 
-    def _evaluate_cells(self, coef: np.ndarray, tau: np.ndarray, orders) -> list[np.ndarray]:
-        """Values for points with their own cell coefficients ``coef`` (n, dx + 1, m) and ``tau`` (3, n)."""
+    def _evaluate_cells(self, coef: np.ndarray, tau: np.ndarray, scale, orders) -> list[np.ndarray]:
+        """Values at points with local coordinates ``tau`` (3, n) and scales (3, n) or (3,).
+
+        ``coef`` is one cell's coefficients (dx + 1, m) or each point's (n, dx + 1, m).
+        """
         n = tau.shape[1]
-        dx, dy, dz = self.degrees
         powers: dict[tuple[int, int], np.ndarray] = {}
         result = []
-        for ox, oy, oz in orders:
-            for key, degree in (((0, ox), dx), ((1, oy), dy), ((2, oz), dz)):
-                if key not in powers:
-                    powers[key] = _monomials(tau[key[0]], degree, key[1], self.intervals[key[0]])
-            u, v, w = powers[0, ox], powers[1, oy], powers[2, oz]
+        for derivative in orders:
+            for i, o in enumerate(derivative):
+                if (i, o) not in powers:
+                    powers[i, o] = _monomials(tau[i], self.axes[i].degree, o, scale[i])
+            u, v, w = (powers[i, o] for i, o in enumerate(derivative))
             zy = (w[:, :, None] * v[:, None, :]).reshape(n, -1)
-            if coef.ndim == 2:  # one cell for all points
-                along_x = (u @ coef).reshape(n, -1, 3)
-            else:
-                along_x = np.einsum("na,nam->nm", u, coef).reshape(n, -1, 3)
-            result.append(np.einsum("nkd,nk->nd", along_x, zy))
+            # Batched matmuls: several times faster than the equivalent einsums.
+            along_x = (u @ coef) if coef.ndim == 2 else np.matmul(u[:, None, :], coef)[:, 0]
+            result.append(np.matmul(zy[:, None, :], along_x.reshape(n, -1, 3))[:, 0])
         return result
 
     def _evaluate_by_cell(self, s: np.ndarray, orders) -> list[np.ndarray]:
-        cell, _ = self.locate(s)
+        cell = self.cells(s)
         # Few cells: a 16-bit key lets numpy's stable sort use radix sort.
         order = np.argsort(cell.astype(np.int16) if len(self.coef) < 2**15 else cell, kind="stable")
-        cell, tau = self.locate(np.take(s, order, axis=0))
+        cell, tau, scale = self.locate(np.take(s, order, axis=0))
         starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
         stops = np.r_[starts[1:], len(cell)]
         out = [np.empty((len(cell), 3)) for _ in orders]
         for a, b in zip(starts, stops):
-            for target, values in zip(out, self._evaluate_cells(self.coef[cell[a]], tau[:, a:b], orders)):
-                target[a:b] = values
+            values = self._evaluate_cells(self.coef[cell[a]], tau[:, a:b], scale[:, a], orders)
+            for target, v in zip(out, values):
+                target[a:b] = v
         inverse = np.empty_like(order)
         inverse[order] = np.arange(len(order))
         return [np.take(values, inverse, axis=0) for values in out]
@@ -230,8 +272,16 @@ def _as_vectors(values: ArrayLike, name: str) -> tuple[np.ndarray, tuple[int, ..
 
 
 def _solve3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched ``a^-1 b`` for (N, 3, 3) and (N, 3)."""
-    return np.linalg.solve(a, b[..., None])[..., 0]
+    """Batched ``a^-1 b`` for (N, 3, 3) and (N, 3), by the adjugate.
+
+    Elementwise numpy, not one LAPACK call per matrix: faster for 3 x 3, and
+    free of BLAS threading (which thrashes on a loaded machine).
+    """
+    c0 = np.cross(a[:, :, 1], a[:, :, 2])
+    c1 = np.cross(a[:, :, 2], a[:, :, 0])
+    c2 = np.cross(a[:, :, 0], a[:, :, 1])
+    det = np.einsum("ni,ni->n", a[:, :, 0], c0)
+    return np.stack([np.einsum("ni,ni->n", c, b) for c in (c0, c1, c2)], axis=-1) / det[:, None]
 
 
 class Envelope:
@@ -361,25 +411,36 @@ class Envelope:
         p, jac = values[0], np.stack(values[1:], axis=-1)
         if out.size:
             p[out] += np.einsum("nij,nj->ni", jac[out], d[out])
-            if True:
-                mixed = self._volume.evaluate(c[out], tuple(_MIXED.values()))
-                j_out = jac[out]
-                for (a, b), h in zip(_MIXED, mixed):
-                    # Moving along an inside axis a changes the continued term J_b d_b (and vice versa).
-                    j_out[:, :, a] += h * (d[out, b] * (d[out, a] == 0.0))[:, None]
-                    j_out[:, :, b] += h * (d[out, a] * (d[out, b] == 0.0))[:, None]
-                jac[out] = j_out
-        return p, jac if jacobian else None
+            mixed = self._volume.evaluate(c[out], tuple(_MIXED.values()))
+            j_out = jac[out]
+            for (a, b), h in zip(_MIXED, mixed):
+                # Moving along an inside axis a changes the continued term J_b d_b (and vice versa).
+                j_out[:, :, a] += h * (d[out, b] * (d[out, a] == 0.0))[:, None]
+                j_out[:, :, b] += h * (d[out, a] * (d[out, b] == 0.0))[:, None]
+            jac[out] = j_out
+        return p, jac
 
     # ------------------------------------------------------------------ inverse
     @functools.cached_property
     def _start_table(self) -> tuple[cKDTree, np.ndarray]:
-        """Dense (s, p) samples, a little beyond the cube, for Newton's starting guesses."""
+        """Dense (s, p) samples, a little beyond the cube, for Newton's starting guesses.
+
+        Denser towards the bottom, where the slices shrink to B, but never on
+        the collapsed face itself (there the Jacobian has no sx, sz columns
+        and Newton could not move off it).
+        """
         side = np.linspace(-0.1, 1.1, 25)
-        sy = np.linspace(-0.1, 1.05, 47)
+        sy = np.r_[np.linspace(-0.1, 0.9, 41), 1.0 - 0.1 * 0.6 ** np.arange(1, 9), 1.02, 1.05]
         s = np.stack(np.meshgrid(side, sy, side, indexing="ij"), axis=-1).reshape(-1, 3)
         p = self._extended(s, jacobian=False)[0]
         return cKDTree(p), s
+
+    @functools.cached_property
+    def _inside_table(self) -> tuple[cKDTree, np.ndarray]:
+        """The samples of :attr:`_start_table` inside the cube: starting guesses for closest points."""
+        tree, s = self._start_table
+        inside = _in_cube(s)
+        return cKDTree(tree.data[inside]), s[inside]
 
     def sliders(self, p: ArrayLike, guess: ArrayLike | None = None) -> np.ndarray:
         """Unit-cube coordinates of chin positions (the inverse map), not clamped.
@@ -403,17 +464,34 @@ class Envelope:
             outside are ill-conditioned (``sx``, ``sz`` move little there).
         """
         q, shape = _as_vectors(p, "p")
-        return self._invert(q, self._start(q, guess)).reshape(shape + (3,))
+        return self._inverse(q, guess).reshape(shape + (3,))
 
-    def _start(self, q: np.ndarray, guess: ArrayLike | None) -> np.ndarray:
-        """Starting coordinates (N, 3): ``guess`` if given, else the nearest table sample."""
-        if guess is not None:
+    def _inverse(self, q: np.ndarray, guess: ArrayLike | None) -> np.ndarray:
+        """The inverse of (N, 3) ``q``: Newton from ``guess`` or the nearest table sample.
+
+        Points that do not converge are retried from the next-nearest table
+        samples; near B, where every sx and sz meet, the nearest sample is
+        often on the wrong side.
+        """
+        tree, table = self._start_table
+        if guess is None:
+            s = self._invert(q, table[tree.query(q)[1]])
+        else:
             s0, _ = _as_vectors(guess, "guess")
             if s0.shape != q.shape:
                 raise InputError(f"guess must have the shape of p, {q.shape}; got {s0.shape}")
-            return s0
-        tree, table = self._start_table
-        return table[tree.query(q)[1]]
+            s = self._invert(q, s0)
+        bad = np.flatnonzero(self._residual(q, s) > _CONVERGED * self._scale)
+        if bad.size:
+            candidates = tree.query(q[bad], k=_RETRIES)[1]
+            for column in candidates.T:
+                trial = self._invert(q[bad], table[column])
+                better = self._residual(q[bad], trial) < self._residual(q[bad], s[bad])
+                s[bad[better]] = trial[better]
+        return s
+
+    def _residual(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(self._extended(s, jacobian=False)[0] - q, axis=1)
 
     def _invert(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Solve ``p(s) = q`` for (N, 3) ``q`` from the guess ``s`` (N, 3).
@@ -465,21 +543,19 @@ class Envelope:
         if not (np.isfinite(tol_mm) and tol_mm >= 0.0):
             raise InputError(f"contains: tol_mm must be a finite number >= 0; got {tol_mm!r}")
         q, shape = _as_vectors(p, "p")
-        s = self._invert(q, self._start(q, None))
-        inside = _in_cube(s)
-        if tol_mm > 0.0 and not inside.all():
-            out = np.flatnonzero(~inside)
-            closest = self._closest(q[out], s[out])[1]
-            inside[out] = np.linalg.norm(closest - q[out], axis=1) <= tol_mm
-        return inside.reshape(shape)
+        if tol_mm == 0.0:
+            return _in_cube(self._inverse(q, None)).reshape(shape)
+        _, projected, _ = self.closest_sliders(q)
+        return (np.linalg.norm(projected - q, axis=1) <= tol_mm).reshape(shape)
 
     def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Closest point of the envelope; inside points are returned unchanged.
 
         Outside points are projected by a bound-constrained Gauss-Newton
         (Levenberg-Marquardt) on ``|p(s) - q|^2`` over ``s`` in the cube,
-        started from the clamped inverse: a local closest point, which is the
-        global one for points near the envelope.
+        started from the clamped inverse and, unless that lands very close,
+        from the nearest few samples inside the cube: a local closest point,
+        which is the global one for points near the envelope.
 
         Parameters
         ----------
@@ -491,7 +567,7 @@ class Envelope:
         was_inside : ndarray of bool, shape (...,)
         """
         q, shape = _as_vectors(p, "p")
-        s, projected, inside = self.closest_sliders(q)
+        _, projected, inside = self.closest_sliders(q)
         return projected.reshape(shape + (3,)), inside.reshape(shape)
 
     def closest_sliders(self, p: ArrayLike, guess: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -499,9 +575,10 @@ class Envelope:
 
         Parameters
         ----------
-        p : array_like, shape (N, 3)
-        guess : array_like, shape (N, 3), optional
-            Starting coordinates for the inverse.
+        p : array_like, shape (N, 3) or (3,)
+            Skull space, mm.
+        guess : array_like, shape like ``p``, optional
+            Starting coordinates for the inverse (a warm start).
 
         Returns
         -------
@@ -512,7 +589,7 @@ class Envelope:
         inside : ndarray of bool, shape (N,)
         """
         q, _ = _as_vectors(p, "p")
-        s = self._invert(q, self._start(q, guess))
+        s = self._inverse(q, guess)
         inside = _in_cube(s)
         projected = q.copy()
         out = np.flatnonzero(~inside)
@@ -521,8 +598,26 @@ class Envelope:
         return np.clip(s, 0.0, 1.0), projected, inside
 
     def _closest(self, q: np.ndarray, s_guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Local minimiser of ``|p(s) - q|`` over the cube for (N, 3) ``q``: its s and points, (N, 3) each."""
-        s = np.clip(s_guess, 0.0, 1.0)
+        """Closest envelope points of (N, 3) ``q`` outside: their s and points, (N, 3) each.
+
+        A local search from the clamped inverse; for points it leaves more
+        than a small distance away, also from the nearest few samples inside
+        the cube, the best kept (near the collapsed bottom face the inverse
+        of an outside point can be far off).
+        """
+        best_s, best_p = self._closest_from(q, np.clip(s_guess, 0.0, 1.0))
+        far = np.flatnonzero(np.linalg.norm(best_p - q, axis=1) > _RETRY_DISTANCE * self._scale)
+        if far.size:
+            tree, table = self._inside_table
+            for column in tree.query(q[far], k=_RETRIES)[1].T:
+                s, p = self._closest_from(q[far], table[column])
+                gain = np.linalg.norm(p - q[far], axis=1) < np.linalg.norm(best_p[far] - q[far], axis=1)
+                best_s[far[gain]], best_p[far[gain]] = s[gain], p[gain]
+        return best_s, best_p
+
+    def _closest_from(self, q: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local minimiser of ``|p(s) - q|`` over the cube for (N, 3) ``q`` from ``s`` (N, 3) in the cube."""
+        s = s.copy()
         p, jac = self._extended(s, jacobian=True)
         r = p - q
         cost = np.einsum("ni,ni->n", r, r)
@@ -553,16 +648,18 @@ class Envelope:
 
     # ------------------------------------------------------------------ measures
     def volume(self) -> float:
-        """Volume (mm^3): Gauss-Legendre quadrature of ``|det J|`` over the cube, per cell.
+        """Volume (mm^3): Gauss-Legendre quadrature of ``|det J|`` over the cube, per polynomial cell.
 
         Five points per cell and axis integrate a cell's polynomial ``det J``
-        exactly where it does not change sign.
+        (degree <= 8 per axis) exactly where it does not change sign.
         """
         nodes, weights = np.polynomial.legendre.leggauss(_GAUSS_POINTS)
         nodes, weights = 0.5 * (nodes + 1.0), 0.5 * weights
-        nx, ny, nz = self._volume.intervals
-        axes = [((np.arange(n)[:, None] + nodes) / n).ravel() for n in (nx, ny, nz)]
-        wts = [np.tile(weights / n, n) for n in (nx, ny, nz)]
+        axes, wts = [], []
+        for axis in self._volume.axes:
+            width = np.diff(axis.breaks)[:, None]
+            axes.append((axis.breaks[:-1, None] + width * nodes).ravel())
+            wts.append((width * weights).ravel())
         s = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         w = np.einsum("i,j,k->ijk", *wts).ravel()
         det = np.linalg.det(self._jacobian_inside(s))
@@ -586,10 +683,6 @@ class Envelope:
     def __repr__(self) -> str:
         ny, nx = self.resolution
         return f"Envelope(resolution=({ny}, {nx}), sheets={len(self._grid)}, bottom={np.round(self.bottom, 3).tolist()})"
-
-
-_MAX_STEP = 0.25  # largest Newton step in s per iteration (trust region)
-_DAMPING_FLOOR = 1e-9  # relative to the largest diagonal entry of J^T J
 
 
 def _lm_step(jac: np.ndarray, r: np.ndarray, damping: np.ndarray, fixed: np.ndarray) -> np.ndarray:
@@ -617,4 +710,5 @@ def _outside_cube(s: np.ndarray, eps: float = 0.0) -> np.ndarray:
 
 
 def _in_cube(s: np.ndarray) -> np.ndarray:
-    return np.all((s >= -_INSIDE_EPS) & (s <= 1.0 + _INSIDE_EPS), axis=-1)
+    """Whether each (N, 3) ``s`` lies in the cube, up to round-off of the inverse."""
+    return ~_outside_cube(s, _INSIDE_EPS)
