@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 from pxr import Sdf, Usd
@@ -190,6 +191,9 @@ def test_solve_imports_without_pxr():
 def test_plugin_path_command():
     result = run_cli("plugin-path")
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == plugin_path()
-    assert (PLUGIN_DIR / "plugInfo.json").is_file()
-    assert os.path.dirname(usdjaw.__file__) in result.stdout
+    # The console script may run an installed copy rather than this checkout:
+    # what matters is that it names a plugin folder with this schema in it.
+    printed = Path(result.stdout.strip())
+    assert printed.name == Path(plugin_path()).name
+    for name in ("plugInfo.json", "generatedSchema.usda"):
+        assert (printed / name).read_bytes() == (PLUGIN_DIR / name).read_bytes()
