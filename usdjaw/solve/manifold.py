@@ -80,7 +80,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from usdjaw.errors import FitError, InputError
-from usdjaw.solve.traditional import SolverProgress
+from usdjaw.solve.ceres import run_solver
 from usdjaw.solve.traditional import rig_residuals
 from usdjaw.solve.transforms import (
     RIGID_TOLERANCE,
@@ -832,20 +832,7 @@ def _refine(corpus: _Corpus, centers: np.ndarray, sigmas: np.ndarray, ridge: flo
     options.max_num_line_search_step_size_iterations = 0
     options.num_threads = 1
     options.logging_type = pyceres.LoggingType.SILENT
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=_MAX_ITERATIONS + 1, desc="fit manifold", unit="it", leave=False)
-        options.callbacks = [SolverProgress(bar)]
-    summary = pyceres.SolverSummary()
-    try:
-        pyceres.solve(options, problem, summary)
-    finally:
-        if bar is not None:
-            bar.close()
-    if not summary.IsSolutionUsable():
-        raise FitError(f"the manifold refinement failed: {summary.message}")
+    run_solver(problem, options, "the manifold refinement", progress)
     return cost.weights(log_sigmas), np.exp(log_sigmas)
 
 

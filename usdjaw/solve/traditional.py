@@ -16,7 +16,6 @@ Ceres multiplying the zeros of a batched block-diagonal Jacobian.
 
 from __future__ import annotations
 
-import signal
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +23,7 @@ import pyceres
 from numpy.typing import ArrayLike
 
 from usdjaw.errors import FitError
+from usdjaw.solve.ceres import run_solver
 from usdjaw.solve.frame import frame_with_origin
 from usdjaw.solve.transforms import (
     check_transforms,
@@ -41,7 +41,6 @@ __all__ = [
     "TRADITIONAL_RIGS",
     "ORIGIN_PRIOR_WEIGHT",
     "ROTATION_SCALE_MM",
-    "SolverProgress",
     "TraditionalFit",
     "rig_dofs",
     "min_frames",
@@ -329,23 +328,6 @@ class _OriginPrior(pyceres.CostFunction):
         return True
 
 
-class SolverProgress(pyceres.IterationCallback):
-    """Turns Ctrl-C into a clean solver abort, and reports progress."""
-
-    def __init__(self, progress):
-        pyceres.IterationCallback.__init__(self)
-        self.interrupted = False
-        self._progress = progress
-
-    def __call__(self, summary):
-        if self._progress is not None:
-            self._progress.update(1)
-            self._progress.set_postfix(cost=f"{summary.cost:.4g}")
-        if self.interrupted:
-            return pyceres.CallbackReturnType.SOLVER_ABORT
-        return pyceres.CallbackReturnType.SOLVER_CONTINUE
-
-
 def _check_corpus(poses: ArrayLike, rig: str) -> np.ndarray:
     try:
         arr = check_transforms(poses, "poses")
@@ -467,33 +449,7 @@ def _solve_origin(
     options.parameter_tolerance = 1e-10
     options.num_threads = 1
     options.logging_type = pyceres.LoggingType.SILENT
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=max_iterations, desc=f"fit {rig}", unit="it", leave=False, disable=None)
-    callback = SolverProgress(bar)
-    options.callbacks = [callback]
-
-    def on_sigint(signum, frame_):
-        callback.interrupted = True
-
-    try:
-        previous = signal.signal(signal.SIGINT, on_sigint)
-    except ValueError:  # not the main thread: leave Ctrl-C handling alone
-        previous = None
-    summary = pyceres.SolverSummary()
-    try:
-        pyceres.solve(options, problem, summary)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
-        if bar is not None:
-            bar.close()
-    if callback.interrupted:
-        raise KeyboardInterrupt(f"fit of the {rig} rig interrupted")
-    if not summary.IsSolutionUsable():
-        raise FitError(f"the {rig} fit failed: {summary.message}")
+    summary = run_solver(problem, options, f"fit of the {rig} rig", progress)
     return summary.BriefReport(), int(summary.num_successful_steps + summary.num_unsuccessful_steps)
 
 
