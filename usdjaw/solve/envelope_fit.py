@@ -66,34 +66,40 @@ SHEETS = 5
 #: Training points may end up at most this far outside the fitted envelope (mm).
 CONTAIN_TOL_MM = 0.05
 
+_MIN_SPREAD = 0.04  # thinnest / widest principal spread of a cloud that still spans a volume
 _TIP_RADIUS = 0.01  # neighbourhood of the widest opening covered by the tip (relative to the size)
 _TIP_HALF_ANGLE = np.radians(30.0)
-_MIN_SPREAD = 0.04  # thinnest / widest principal spread of a cloud that still spans a volume
-_MODEL_ROUNDS = 3  # refits of the structured model (slice coordinates <-> top face)
+
+# the structured model
+_MODEL_ROUNDS = 2  # fits of the model (the points' slice coordinates depend on the top face)
 _FIXED_POINT_STEPS = 5  # per-point slice-coordinate iterations per round
 _TOP_LEVELS = 0.35  # points above this sy outline the top face
 _MIN_HALF_WIDTH = 0.3  # least lateral half-width of a slice, relative to the top's, tapering to 0 at B
 _CORNER_WIDTH = 0.08  # back-to-front width of a lateral corner column, relative to the midline's
-_BAND = 0.02  # depth (relative to the shield's size) within which inside points still pull an envelope in
-_KINK = 0.01  # second difference (relative to the size) above which a crease is not smoothed further
-_TOP_BAND = np.radians(0.5)
-_TOP_KINK = np.radians(0.1)
+
+# the envelope splines (sizes relative to the shield's, x range + r range)
+_BAND = 0.02  # depth within which inside points still pull an envelope in
+_KINK = 0.01  # second difference above which a crease is not smoothed further
 _SMOOTH = 1.0  # weight of the second differences against the data
+_TOP_BAND = np.radians(0.5)  # the same three for the top face, in radians
+_TOP_KINK = np.radians(0.1)
+_TOP_SMOOTH = 1.0
 _INSIDE_PULL = 0.02  # weight of a point just inside an envelope, against 1 for a point outside
 _PULL_DEPTH = 5.0  # bands: deeper points weigh < 1 % of that and are left out of the solve
 _ENVELOPE_ITERATIONS = 30
 _ENVELOPE_MIN_ITERATIONS = 8
-_ENVELOPE_SLACK = 0.01  # an envelope may leave points out by this fraction of the band (the grid fit takes the rest)
 _PUSHES = (10.0, 30.0, 100.0, 300.0, 1000.0, 1000.0)  # outside-point weights of the squeeze, in turn
-_TOP_SMOOTH = 1.0  # the same for the top face (radians, not mm)
+_ENVELOPE_SLACK = 0.01  # the squeeze stops when no point is out by more than this fraction of the band
+_GUIDE_WEIGHT = 1.0  # pull of a softened guide node to its guide value, against 1 per outside point
+
+# containment of the grid
 _INFLATE_STEPS = 12
-_INFLATE_PROGRESS = 0.98  # a step must shrink the largest gap at least this much, or the growth stops
 _INFLATE_AIM = 0.01  # mm: points further out than this are pulled in, to this far beyond them
+_INFLATE_PROGRESS = 0.98  # a step must shrink the largest gap at least this much, or the growth stops
 _INFLATE_DAMPING = 1e-3
 _INFLATE_SMOOTH = 1e-2
-_GUIDE_WEIGHT = 1.0  # pull of a released guide node to its guide value, against 1 per outside point
 _BACKTRACKS = 4  # halvings of a containment step that would fold the map
-_FOLD_CHECK = 24  # grid points per axis of the fold check after each step
+_FOLD_CHECK = 24  # grid points per axis of the fold check (before and after each step)
 
 
 def fit_envelope(
@@ -317,9 +323,10 @@ def _envelope(
     envelope and ``0.02 exp(-depth / band)`` inside (the outermost points pull
     it in, the interior does not), and Huber weights ``v_k`` that let second
     differences beyond ``kink`` (creases) cost linearly. Iterated from the
-    plain least-squares fit until the set of outside points settles; then the
-    guide nodes are released and the points still outside are weighed ever
-    more (creases frozen) until they are within ``_ENVELOPE_SLACK * band``.
+    plain least-squares fit (or ``start``) until the set of outside points
+    settles; then the guide nodes turn soft and the points still outside are
+    weighed ever more (creases frozen) until they are within
+    ``_ENVELOPE_SLACK * band``.
 
     Parameters
     ----------
@@ -331,7 +338,8 @@ def _envelope(
         Node index -> value held throughout (B, the contact positions).
     guides : dict
         Node index -> value held while the shape is found (the corner
-        columns, whose sparse data would let them flare), then freed.
+        columns, whose sparse data would let them flare), then only pulled
+        towards, so that they yield to the points outside and no further.
     scales : (float, float, float)
         ``(band, kink, weight)``.
     shape : tuple of int
@@ -352,40 +360,31 @@ def _envelope(
     held[list(pins) + list(guides)] = True
     guide_idx = np.fromiter(guides, dtype=np.intp, count=len(guides))
     guide_val = np.fromiter(guides.values(), dtype=np.float64, count=len(guides))
-    soft = np.zeros(len(nodes))  # pull of released guides towards their values
+    soft = np.zeros(len(nodes))  # pull of softened guides towards their values
     sign = 1.0 if upper else -1.0
-    rows, w, v = np.arange(len(values)), np.ones(len(values)), np.ones(len(smooth))
-    if start is not None:  # warm: weigh the points by the start's depth instead of a first plain fit
-        depth = sign * (design @ nodes - values)
-        w = np.where(depth < 0.0, 1.0, _INSIDE_PULL * np.exp(-np.maximum(depth, 0.0) / band))
-        rows = np.flatnonzero(depth < _PULL_DEPTH * band)
-        curvature = np.abs(smooth @ nodes)
-        v = np.where(curvature > kink, kink / np.maximum(curvature, 1e-300), 1.0)
-    curvature_cost = weight * smooth.T @ (v[:, None] * smooth)
+    if start is None:  # the first pass is the plain least-squares fit
+        w, rows, penalty = np.ones(len(values)), np.arange(len(values)), weight * smooth.T @ smooth
+    else:  # warm: weigh the points by the start's depth
+        w, rows = _depth_weights(sign * (design @ nodes - values), band, 1.0)
+        penalty = _huber_penalty(smooth, nodes, kink, weight)
 
-    def solve(w: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    def solve() -> np.ndarray:
         a = design[rows]
-        normal = a.T @ (w[rows, None] * a) + curvature_cost
+        normal = a.T @ (w[rows, None] * a) + penalty
         normal[np.diag_indices_from(normal)] += soft
         rhs = a.T @ (w[rows] * values[rows])
         rhs[guide_idx] += soft[guide_idx] * guide_val
         return _solve_held(normal, rhs, nodes, held)
 
-    def weigh(depth: np.ndarray, push: float) -> tuple[np.ndarray, np.ndarray]:
-        w = np.where(depth < 0.0, push, _INSIDE_PULL * np.exp(-np.maximum(depth, 0.0) / band))
-        return w, np.flatnonzero(depth < _PULL_DEPTH * band)
-
     previous = None
     for it in range(_ENVELOPE_ITERATIONS):  # the shape: asymmetric weights, creases found
-        nodes = solve(w, rows)
+        nodes = solve()
         depth = sign * (design @ nodes - values)  # > 0 inside
         if previous is not None and it >= _ENVELOPE_MIN_ITERATIONS and np.array_equal(depth < 0.0, previous):
             break
         previous = depth < 0.0
-        w, rows = weigh(depth, 1.0)
-        curvature = np.abs(smooth @ nodes)
-        v = np.where(curvature > kink, kink / np.maximum(curvature, 1e-300), 1.0)
-        curvature_cost = weight * smooth.T @ (v[:, None] * smooth)
+        w, rows = _depth_weights(depth, band, 1.0)
+        penalty = _huber_penalty(smooth, nodes, kink, weight)
     # The squeeze: guides turn soft (they yield to the points outside, no further), creases stay, and the
     # points still outside weigh ever more.
     held[guide_idx] = False
@@ -393,10 +392,26 @@ def _envelope(
     for push in _PUSHES:
         if -depth.min() <= _ENVELOPE_SLACK * band:
             break
-        w, rows = weigh(depth, push)
-        nodes = solve(w, rows)
+        w, rows = _depth_weights(depth, band, push)
+        nodes = solve()
         depth = sign * (design @ nodes - values)
     return nodes
+
+
+def _depth_weights(depth: np.ndarray, band: float, push: float) -> tuple[np.ndarray, np.ndarray]:
+    """Point weights (N,) of an envelope fit, and the rows (M,) that weigh anything.
+
+    ``push`` outside (depth < 0); inside, a pull decaying with the depth.
+    """
+    w = np.where(depth < 0.0, push, _INSIDE_PULL * np.exp(-np.maximum(depth, 0.0) / band))
+    return w, np.flatnonzero(depth < _PULL_DEPTH * band)
+
+
+def _huber_penalty(smooth: np.ndarray, nodes: np.ndarray, kink: float, weight: float) -> np.ndarray:
+    """``weight * D^T V D`` with Huber weights ``V``: second differences beyond ``kink`` cost linearly."""
+    curvature = np.abs(smooth @ nodes)
+    v = np.where(curvature > kink, kink / np.maximum(curvature, 1e-300), 1.0)
+    return weight * smooth.T @ (v[:, None] * smooth)
 
 
 def _solve_held(normal: np.ndarray, rhs: np.ndarray, nodes: np.ndarray, held: np.ndarray) -> np.ndarray:
