@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import usdjaw  # registers the JawRig schema
+import usdjaw  # noqa: F401  (registers the JawRig schema before any stage is opened)
 from pxr import Ts, Usd, UsdSkel
 
 from usdjaw.author.stage import create_layer, write_layer

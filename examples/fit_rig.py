@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import usdjaw  # registers the JawRig schema before any stage is opened
+import usdjaw  # noqa: F401  (registers the JawRig schema before any stage is opened)
 from pxr import Usd
 
 from usdjaw.author.rig_files import write_rig_asset

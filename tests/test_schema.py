@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from pxr import Sdf, Usd
 
-import usdjaw
+import usdjaw  # noqa: F401  (registers the schema, as a user's script would)
 from conftest import run_cli
 from usdjaw.schema import JAW_RIG_TYPE, PLUGIN_DIR, is_schema_registered, plugin_path
 

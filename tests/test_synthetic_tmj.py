@@ -493,7 +493,6 @@ def test_corpus_fills_the_volume(models, corpora, takes):
 
 
 def test_take_is_not_a_copy_of_the_corpus(models, corpora, takes):
-    m = models["human_a"]
     c, t = corpora["human_a"].controls, takes["human_a"].controls
     nearest = np.min(np.linalg.norm(t[::10, None] - c[None, ::3], axis=2), axis=1)
     assert np.median(nearest) > 1e-3

@@ -28,11 +28,8 @@ from usdjaw.solve.frame import frame_with_origin
 from usdjaw.solve.transforms import (
     check_transforms,
     matrix_from_rig_params,
-    rig_params_from_matrix,
     invert_rigid,
-    rotation_x,
-    rotation_y,
-    rotation_z,
+    rig_params_from_matrix,
     transform_points,
 )
 
