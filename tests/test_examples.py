@@ -31,3 +31,16 @@ def test_bake_curves(rig_asset, tmp_path):
 def test_query_poses(rig_asset):
     stdout = run("query_poses.py", "--rig", str(rig_asset))
     assert "widest opening" in stdout and "inside the envelope: False" in stdout
+
+
+def test_capture_session(tmp_path):
+    import re
+
+    stdout = run("capture_session.py", "--out", str(tmp_path), "--frames", "12", "--views", "40", "--scale", "0.5")
+    rms = [float(x) for x in re.findall(r"RMS ([0-9.]+) px", stdout)]
+    assert len(rms) == 8 and max(rms) < 0.3, stdout
+    tracked = re.search(r"tracked frames: (\d+) of (\d+), left out: (\d+)", stdout)
+    assert tracked and int(tracked[1]) + int(tracked[3]) == int(tracked[2]) == 12, stdout
+    jaw = re.search(r"mean jaw error: ([0-9.]+) mm", stdout)
+    assert jaw and float(jaw[1]) < 0.05, stdout
+    assert (tmp_path / "corpus.npz").exists() and (tmp_path / "cameras_calibrated.json").exists()
