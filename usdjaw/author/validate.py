@@ -129,6 +129,18 @@ def _single_target(prim: Usd.Prim, name: str) -> tuple[Usd.Prim | None, str | No
     return target, None
 
 
+
+def _target_issues(rig: Usd.Prim, rel: str, rule: str, schema, type_name: str):
+    """The single target of relationship ``rel`` and what is wrong with it (a missing, multiple or mistyped target)."""
+    target, problem = _single_target(rig, rel)
+    at = str(rig.GetPath().AppendProperty(rel))
+    if problem:
+        return target, [Issue(ERROR, rule, at, f"{rel} {problem}")]
+    if target is not None and not target.IsA(schema):
+        kind = target.GetTypeName() or "typeless prim"
+        return target, [Issue(ERROR, rule, at, f"{rel} targets {target.GetPath()}, a {kind}, not a {type_name}")]
+    return target, []
+
 def _rig_issues(rig: Usd.Prim) -> list[Issue]:
     path = rig.GetPath()
     version = schema_version_problem(rig)
@@ -145,27 +157,11 @@ def _rig_issues(rig: Usd.Prim) -> list[Issue]:
                   f"{MODE_ATTRIBUTE} is {mode!r}; it must be one of {', '.join(CONTROL_MODES)}")
         )
 
-    skeleton_prim, problem = _single_target(rig, SKELETON)
-    skeleton_at = str(path.AppendProperty(SKELETON))
-    if problem:
-        issues.append(Issue(ERROR, "usdjaw:skeleton", skeleton_at, f"{SKELETON} {problem}"))
-    elif skeleton_prim is not None and not skeleton_prim.IsA(UsdSkel.Skeleton):
-        issues.append(
-            Issue(ERROR, "usdjaw:skeleton", skeleton_at,
-                  f"{SKELETON} targets {skeleton_prim.GetPath()}, a {skeleton_prim.GetTypeName() or 'typeless prim'}, not a Skeleton")
-        )
-    elif skeleton_prim is not None:
+    skeleton_prim, found = _target_issues(rig, SKELETON, "usdjaw:skeleton", UsdSkel.Skeleton, "Skeleton")
+    issues += found
+    if skeleton_prim is not None and not found:
         issues += _joint_issues(rig, UsdSkel.Skeleton(skeleton_prim))
-
-    mandible, problem = _single_target(rig, MANDIBLE)
-    mandible_at = str(path.AppendProperty(MANDIBLE))
-    if problem:
-        issues.append(Issue(ERROR, "usdjaw:mandible", mandible_at, f"{MANDIBLE} {problem}"))
-    elif mandible is not None and not mandible.IsA(UsdGeom.Mesh):
-        issues.append(
-            Issue(ERROR, "usdjaw:mandible", mandible_at,
-                  f"{MANDIBLE} targets {mandible.GetPath()}, a {mandible.GetTypeName() or 'typeless prim'}, not a Mesh")
-        )
+    issues += _target_issues(rig, MANDIBLE, "usdjaw:mandible", UsdGeom.Mesh, "Mesh")[1]
     return issues
 
 
