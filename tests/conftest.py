@@ -22,6 +22,15 @@ def cached_subject(name: str = "human_a", frames: int = TEST_FRAMES, seed: int =
     return make_subject(name, frames, seed, noise=noise)
 
 
+@functools.lru_cache(maxsize=None)
+def cached_rig(name: str = "human_a"):
+    """The empirical rig fitted on :func:`cached_subject` (centre count chosen by held-out error)."""
+    from usdjaw.solve.empirical_fit import fit_empirical_rig
+
+    s = cached_subject(name)
+    return fit_empirical_rig(s.corpus_poses, s.landmarks)
+
+
 @pytest.fixture(scope="session")
 def subject():
     return cached_subject()

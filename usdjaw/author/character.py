@@ -205,8 +205,8 @@ def define_rig_guides(
 
 def write_character(
     path: os.PathLike | str,
-    vertices_mandible: ArrayLike,
-    faces_mandible: ArrayLike,
+    vertices_mandible: ArrayLike | None,
+    faces_mandible: ArrayLike | None,
     vertices_skull: ArrayLike | None,
     faces_skull: ArrayLike | None,
     rig: RigData,
@@ -221,8 +221,9 @@ def write_character(
     ----------
     path : path-like
         Output ``.usda`` (or ``.usdc``); refused when it exists unless ``force``.
-    vertices_mandible, faces_mandible : array-like, (V, 3) and (F, k)
-        Mandible mesh, neutral pose, skull space, mm.
+    vertices_mandible, faces_mandible : array-like, (V, 3) and (F, k), or None
+        Mandible mesh, neutral pose, skull space, mm; None writes the rig and
+        its skeleton alone (a standalone rig, e.g. retargeted without a character).
     vertices_skull, faces_skull : array-like, (V, 3) and (F, k), or None
         Skull (maxilla) mesh, skull space, mm; None leaves the skull out.
     rig : RigData
@@ -258,9 +259,11 @@ def write_character(
     if vertices_skull is not None:
         skull = define_mesh(stage, SKULL_PATH, vertices_skull, faces_skull)
         bind_rigid(skull.GetPrim(), skeleton, JOINTS.index("skull"))
-    bind_rigid(
-        define_mesh(stage, MANDIBLE_PATH, vertices_mandible, faces_mandible).GetPrim(), skeleton, JOINTS.index(DEFAULT_JOINT)
-    )
-    define_jaw_rig(stage, RIG_PATH, rig, skeleton_path=SKELETON_PATH, joint=DEFAULT_JOINT, mandible_path=MANDIBLE_PATH)
+    mandible_path = None
+    if vertices_mandible is not None:
+        mandible = define_mesh(stage, MANDIBLE_PATH, vertices_mandible, faces_mandible)
+        bind_rigid(mandible.GetPrim(), skeleton, JOINTS.index(DEFAULT_JOINT))
+        mandible_path = MANDIBLE_PATH
+    define_jaw_rig(stage, RIG_PATH, rig, skeleton_path=SKELETON_PATH, joint=DEFAULT_JOINT, mandible_path=mandible_path)
     define_rig_guides(stage, RIG_PATH, rig, bijectivity)
     return write_layer(stage.GetRootLayer(), path, force=force)

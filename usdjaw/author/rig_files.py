@@ -87,6 +87,7 @@ def write_rig_asset(
     source: dict | None = None,
     force: bool = False,
     fps: float = 24.0,
+    comment: str | None = None,
 ):
     """Write the character asset for a fitted rig.
 
@@ -94,20 +95,23 @@ def write_rig_asset(
     ----------
     path : path-like
     rig : EmpiricalJawRig
-    mandible, skull : trimesh.Trimesh-like (``vertices``, ``faces``); skull optional
+    mandible, skull : trimesh.Trimesh-like (``vertices``, ``faces``), or None (left out)
     bijectivity : (points (M, 3), values (M,)), optional
         Eq. 15 per corpus chin point, shown as a primvar on the guides.
     corpus_sha256, source : provenance
     force : bool
     fps : float
+    comment : str, optional
+        Layer comment; by default it names the corpus the rig was fitted on.
     """
     sv, sf = (None, None) if skull is None else (skull.vertices, skull.faces)
-    comment = (
+    mv, mf = (None, None) if mandible is None else (mandible.vertices, mandible.faces)
+    comment = comment or (
         f"usdjaw {rig.stats.get('usdjaw', '')} empirical jaw rig fitted on "
         f"{source.get('corpus', 'a corpus') if source else 'a corpus'} "
         f"({rig.stats.get('frames', '?')} frames, {len(rig.manifold.centers)} RBF centres)"
     )
     return write_character(
-        path, mandible.vertices, mandible.faces, sv, sf, rig_data(rig, corpus_sha256, source),
+        path, mv, mf, sv, sf, rig_data(rig, corpus_sha256, source),
         bijectivity=bijectivity, fps=fps, force=force, comment=comment,
     )

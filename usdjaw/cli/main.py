@@ -18,6 +18,7 @@ COMMANDS = {
     "pose": ("usdjaw.cli.pose", "query a rig's poses for a slider or chin track (CSV)"),
     "bake": ("usdjaw.cli.bake", "bake a slider/chin track or the rig's control curves into a SkelAnimation layer"),
     "capture": ("usdjaw.cli.capture", "camera capture: render a synthetic session, calibrate cameras, track marker cubes"),
+    "retarget": ("usdjaw.cli.retarget", "adapt a rig to a new character from a few extremal poses (new character layer)"),
     "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
     "validate": ("usdjaw.cli.validate", "check a USD file: UsdValidation plus the JawRig rules; exit 1 on errors"),
     "plugin-path": ("usdjaw.cli.plugin_path", "print what to put in PXR_PLUGINPATH_NAME for usdview and DCCs"),

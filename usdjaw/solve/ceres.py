@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import signal
 
+import numpy as np
 import pyceres
 
 from usdjaw.errors import FitError
 
-__all__ = ["SolverProgress", "run_solver"]
+__all__ = ["OriginPrior", "SolverProgress", "run_solver"]
 
 
 class SolverProgress(pyceres.IterationCallback):
@@ -70,3 +71,20 @@ def run_solver(problem: pyceres.Problem, options: pyceres.SolverOptions, what: s
     if not summary.IsSolutionUsable():
         raise FitError(f"{what} failed: {summary.message}")
     return summary
+
+
+class OriginPrior(pyceres.CostFunction):
+    """``sqrt(lambda) (o_init - o)``; with SoftLOneLoss(sqrt(lambda)) it is lambda soft-L1 (Eq. 7)."""
+
+    def __init__(self, origin_init: np.ndarray, weight: float):
+        pyceres.CostFunction.__init__(self)
+        self._init = origin_init
+        self._scale = np.sqrt(weight)
+        self.set_num_residuals(3)
+        self.set_parameter_block_sizes([3])
+
+    def Evaluate(self, parameters, residuals, jacobians):
+        residuals[:] = self._scale * (self._init - parameters[0])
+        if jacobians is not None and jacobians[0] is not None:
+            jacobians[0][:] = (-self._scale * np.eye(3)).ravel()
+        return True

@@ -23,26 +23,26 @@ import pyceres
 from numpy.typing import ArrayLike
 
 from usdjaw.errors import FitError
-from usdjaw.solve.ceres import run_solver
+from usdjaw.solve.ceres import OriginPrior, run_solver
 from usdjaw.solve.frame import frame_with_origin
 from usdjaw.solve.transforms import (
     check_transforms,
-    matrix_from_rig_params,
     invert_rigid,
+    matrix_from_rig_params,
     rig_params_from_matrix,
     transform_points,
 )
 
 __all__ = [
-    "RIG_DOFS",
-    "TRADITIONAL_RIGS",
     "ORIGIN_PRIOR_WEIGHT",
+    "RIG_DOFS",
     "ROTATION_SCALE_MM",
+    "TRADITIONAL_RIGS",
     "TraditionalFit",
-    "rig_dofs",
-    "min_frames",
-    "fit_traditional",
     "fit_rig_params",
+    "fit_traditional",
+    "min_frames",
+    "rig_dofs",
     "rig_residuals",
 ]
 
@@ -293,7 +293,7 @@ class _ProjectedCost(pyceres.CostFunction):
         self.params = _solve_frames(self.target, self.params, self._dofs, origin, self._scale)
         return self.params
 
-    def Evaluate(self, parameters, residuals, jacobians):  # noqa: N802 (pyceres API)
+    def Evaluate(self, parameters, residuals, jacobians):
         origin = parameters[0]
         theta = self.solve_at(origin)
         want = jacobians is not None and jacobians[0] is not None
@@ -305,23 +305,6 @@ class _ProjectedCost(pyceres.CostFunction):
             # Project out what the frames' own parameters can absorb.
             absorbed = j @ np.linalg.solve(jt @ j + 1e-12 * np.eye(len(self._dofs)), jt @ d_origin)
             jacobians[0][:] = (d_origin - absorbed).ravel()
-        return True
-
-
-class _OriginPrior(pyceres.CostFunction):
-    """``sqrt(lambda) (o_init - o)``; with SoftLOneLoss(sqrt(lambda)) it is lambda soft-L1 (Eq. 7)."""
-
-    def __init__(self, origin_init: np.ndarray, weight: float):
-        pyceres.CostFunction.__init__(self)
-        self._init = origin_init
-        self._scale = np.sqrt(weight)
-        self.set_num_residuals(3)
-        self.set_parameter_block_sizes([3])
-
-    def Evaluate(self, parameters, residuals, jacobians):  # noqa: N802 (pyceres API)
-        residuals[:] = self._scale * (self._init - parameters[0])
-        if jacobians is not None and jacobians[0] is not None:
-            jacobians[0][:] = (-self._scale * np.eye(3)).ravel()
         return True
 
 
@@ -433,7 +416,7 @@ def _solve_origin(
     problem = pyceres.Problem()
     for chunk in chunks:
         problem.add_residual_block(chunk, None, [origin])
-    prior = _OriginPrior(np.zeros(3), origin_weight)
+    prior = OriginPrior(np.zeros(3), origin_weight)
     problem.add_residual_block(prior, pyceres.SoftLOneLoss(float(np.sqrt(origin_weight))), [origin])
 
     options = pyceres.SolverOptions()

@@ -1,0 +1,159 @@
+"""Target poses for retargeting (DESIGN §4): a new character's few extremal poses, JSON.
+
+``{"units": "mm", "landmarks": {...} (optional), "poses": [{"name", "chin",
+"transform" (optional), "landmarks": {"neutral", "posed"} (optional),
+"sliders" (optional)}]}``. A pose needs ``chin`` or ``landmarks`` (whose first
+point is then the chin); ``transform`` (4 x 4, row-major, column convention)
+or ``landmarks`` make it a whole pose for the full adaptation; ``sliders``
+places a pose with another name than front / back / left / right / down on
+the unit cube.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from usdjaw.errors import InputError
+from usdjaw.io.landmarks import UNITS_TO_MM, check_landmarks
+from usdjaw.solve.procrustes import kabsch
+from usdjaw.solve.retarget import TargetPose
+from usdjaw.solve.transforms import rigidity_error, transform_points
+
+__all__ = ["RIGID_TOLERANCE_MM", "TargetPoses", "load_target_poses"]
+
+#: How far annotated points may sit from the best rigid motion of their neutral positions, or
+#: a given chin from the given transform, before the pose is refused (clicks are ~0.1 mm apart).
+RIGID_TOLERANCE_MM = 0.5
+
+
+@dataclass(frozen=True)
+class TargetPoses:
+    """What a poses file holds, in millimetres."""
+
+    poses: list[TargetPose]
+    landmarks: dict[str, np.ndarray] | None
+    source: str
+    sha256: str
+
+
+def _array(value, shape: tuple[int, ...], where: str, what: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: '{what}' must be numbers, got {value!r}") from None
+    if shape == (4, 4) and arr.shape == (16,):
+        arr = arr.reshape(4, 4)
+    if arr.shape != shape and not (len(shape) == 2 and shape[0] == -1 and arr.ndim == 2 and arr.shape[1] == shape[1]):
+        raise InputError(f"{where}: '{what}' must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InputError(f"{where}: '{what}' contains NaN or infinite values")
+    return arr
+
+
+def _pose_from_landmarks(entry: dict, where: str, mm: float) -> tuple[np.ndarray, np.ndarray]:
+    marks = entry["landmarks"]
+    if not isinstance(marks, dict) or "neutral" not in marks or "posed" not in marks:
+        raise InputError(f"{where}: 'landmarks' must be {{\"neutral\": [[x, y, z], ...], \"posed\": [[x, y, z], ...]}}")
+    neutral = _array(marks["neutral"], (-1, 3), where, "landmarks.neutral") * mm
+    posed = _array(marks["posed"], (-1, 3), where, "landmarks.posed") * mm
+    if len(neutral) != len(posed) or len(neutral) < 3:
+        raise InputError(
+            f"{where}: landmarks need at least 3 points, the same in 'neutral' and 'posed'; "
+            f"got {len(neutral)} and {len(posed)}"
+        )
+    if np.linalg.svd(neutral - neutral.mean(axis=0), compute_uv=False)[1] < 1.0:
+        raise InputError(f"{where}: the landmarks lie on a line; click at least 3 points spread over the teeth")
+    transform = kabsch(neutral, posed)
+    off = np.linalg.norm(transform_points(transform, neutral) - posed, axis=1)
+    worst = int(np.argmax(off))
+    if off[worst] > RIGID_TOLERANCE_MM:
+        raise InputError(
+            f"{where}: the landmarks do not move rigidly: point {worst} is {off[worst]:.2f} mm from the best rigid "
+            f"motion of the others (tolerance {RIGID_TOLERANCE_MM} mm); check its position in both poses"
+        )
+    return transform, neutral
+
+
+def _pose(entry: object, index: int, source: str, mm: float, neutral_chin: np.ndarray | None) -> TargetPose:
+    where = f"{source}: pose {index}"
+    if not isinstance(entry, dict):
+        raise InputError(f"{where} must be an object with 'name' and 'chin'")
+    name = entry.get("name")
+    if not isinstance(name, str) or not name:
+        raise InputError(f"{where}: 'name' must be a non-empty string (front, back, left, right, down)")
+    where = f"{source}: pose {name!r}"
+    transform = None
+    if "transform" in entry:
+        transform = _array(entry["transform"], (4, 4), where, "transform")
+        transform[:3, 3] *= mm
+        if rigidity_error(transform) > 1e-4:
+            raise InputError(f"{where}: 'transform' is not a rigid motion (row-major 4x4, column convention)")
+    if "landmarks" in entry:
+        from_marks, neutral = _pose_from_landmarks(entry, where, mm)
+        if transform is not None:
+            gap = np.linalg.norm(transform_points(transform, neutral) - transform_points(from_marks, neutral), axis=1).max()
+            if gap > RIGID_TOLERANCE_MM:
+                raise InputError(
+                    f"{where}: 'transform' and 'landmarks' disagree by {gap:.2f} mm at the landmarks; keep one"
+                )
+        else:
+            transform = from_marks
+    if "chin" in entry:
+        chin = _array(entry["chin"], (3,), where, "chin") * mm
+    elif "landmarks" in entry:
+        chin = np.asarray(entry["landmarks"]["posed"][0], dtype=np.float64) * mm
+    else:
+        raise InputError(f"{where}: give 'chin' (the front of the mandible in this pose) or 'landmarks'")
+    if transform is not None and neutral_chin is not None:
+        gap = float(np.linalg.norm(transform_points(transform, neutral_chin) - chin))
+        if gap > RIGID_TOLERANCE_MM:
+            raise InputError(
+                f"{where}: 'chin' is {gap:.2f} mm from where 'transform' moves the neutral chin landmark "
+                f"(tolerance {RIGID_TOLERANCE_MM} mm); the pose and its chin point disagree"
+            )
+    sliders = None
+    if "sliders" in entry:
+        sliders = _array(entry["sliders"], (3,), where, "sliders")
+        if np.any(sliders < 0.0) or np.any(sliders > 1.0):
+            raise InputError(f"{where}: 'sliders' must lie in [0, 1]; got {sliders.tolist()}")
+    return TargetPose(name=name, chin=chin, transform=transform, sliders=sliders)
+
+
+def load_target_poses(path: os.PathLike | str) -> TargetPoses:
+    """Read and validate a poses file.
+
+    Raises
+    ------
+    InputError
+        Naming the file, the pose and the fix.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: poses file not found") from None
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("poses"), list):
+        raise InputError(f"{path}: expected {{\"units\": \"mm\", \"poses\": [...]}}")
+    units = data.get("units")
+    if units not in UNITS_TO_MM:
+        raise InputError(f"{path}: 'units' is {units!r}; declare one of {', '.join(UNITS_TO_MM)}")
+    landmarks = None
+    if "landmarks" in data:
+        marks = data["landmarks"]
+        if isinstance(marks, dict):
+            marks = {"units": units, **{k: v for k, v in marks.items() if k != "units"}}
+        landmarks = check_landmarks(marks, f"{path}: landmarks")
+    neutral_chin = None if landmarks is None else landmarks["chin"]
+    mm = UNITS_TO_MM[units]
+    poses = [_pose(entry, i, str(path), mm, neutral_chin) for i, entry in enumerate(data["poses"])]
+    return TargetPoses(poses=poses, landmarks=landmarks, source=str(path), sha256=hashlib.sha256(raw).hexdigest())
