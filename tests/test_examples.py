@@ -44,3 +44,13 @@ def test_capture_session(tmp_path):
     jaw = re.search(r"mean jaw error: ([0-9.]+) mm", stdout)
     assert jaw and float(jaw[1]) < 0.05, stdout
     assert (tmp_path / "corpus.npz").exists() and (tmp_path / "cameras_calibrated.json").exists()
+
+
+def test_retarget_creature(tmp_path):
+    import re
+
+    stdout = run("retarget_creature.py", "--out", str(tmp_path), "--frames", "3000")
+    assert "(valid)" in stdout, stdout
+    poses = re.findall(r"^\s+(\w+)\s+chin ([0-9.]+) mm, pose ([0-9.]+) mm", stdout, flags=re.M)
+    assert len(poses) == 5 and max(float(c) for _, c, _ in poses) < 0.1, stdout
+    assert (tmp_path / "creature_anim.usda").exists() and "baked" in stdout
