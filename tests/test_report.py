@@ -1,8 +1,12 @@
-"""``usdjaw report``: traditional rigs vs the empirical rig on the held-out take."""
+"""``usdjaw report``: traditional rigs vs the empirical rig on the held-out take, and the retarget view."""
 
 import json
 
-from conftest import run_cli
+import pytest
+from conftest import cached_rig, cached_subject, run_cli
+
+from usdjaw.author.rig_files import write_rig_asset
+from usdjaw.capture.synthetic.subject import write_subject
 from usdjaw.cli import report as report_cmd
 
 
@@ -31,4 +35,51 @@ def test_report_bad_take_writes_nothing(subject_dir, tmp_path):
     proc = run_cli("report", str(subject_dir / "corpus.npz"), "--landmarks", str(subject_dir / "landmarks.json"),
                    "--mesh", str(subject_dir / "mandible.obj"), "--test", str(bad), "--out", str(tmp_path / "r"))
     assert proc.returncode == 1 and "take.npz" in proc.stderr
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.fixture(scope="module")
+def retarget_inputs(tmp_path_factory):
+    """The human_a rig as USD, and the human_b subject (its poses file, take, landmarks and mandible)."""
+    out = tmp_path_factory.mktemp("retarget")
+    write_rig_asset(out / "rig_a.usda", cached_rig("human_a"), None)
+    target = write_subject(cached_subject("human_b"), out / "human_b")
+    args = ["--retarget", str(out / "rig_a.usda"), "--poses", str(target["extremal"]), "--test", str(target["take"]),
+            "--landmarks", str(target["landmarks"]), "--mesh", str(target["mandible"]), "--quiet"]
+    return args
+
+
+def test_report_retarget_in_process_and_subprocess(retarget_inputs, tmp_path):
+    out = tmp_path / "rt"
+    assert report_cmd.main([*retarget_inputs, "--out", str(out)]) == 0
+    for name in report_cmd.RETARGET_FILES:
+        assert (out / name).stat().st_size > 1000
+    assert not any((out / name).exists() for name in report_cmd.REPORT_FILES)
+    details = json.loads((out / "retarget.json").read_text())
+    assert {"full", "reduced", "take_frames", "inputs"} <= set(details)
+    for mode in ("full", "reduced"):
+        assert set(details[mode]) == {"mean_mm", "p95_mm", "max_mm"}
+    assert details["take_frames"] > 100
+    assert details["inputs"]["preset"] == "human" and details["inputs"]["poses_sha256"]
+    assert details["full"]["mean_mm"] < details["reduced"]["mean_mm"]
+    assert details["full"]["mean_mm"] <= 0.3
+    # Existing outputs are refused before any work, and left alone.
+    before = (out / "retarget.json").read_bytes()
+    proc = run_cli("report", *retarget_inputs, "--out", str(out))
+    assert proc.returncode == 1 and "--force" in proc.stderr
+    assert (out / "retarget.json").read_bytes() == before
+
+
+def test_report_retarget_usage_errors(retarget_inputs, subject_dir, tmp_path):
+    common = ["--test", "t.npz", "--landmarks", "l.json", "--mesh", "m.obj", "--out", str(tmp_path / "r")]
+    # Without --retarget, CORPUS is required.
+    proc = run_cli("report", *common)
+    assert proc.returncode == 2 and "CORPUS" in proc.stderr
+    with pytest.raises(SystemExit) as exc:
+        report_cmd.main([*retarget_inputs[:2], *common])  # --retarget without --poses
+    assert exc.value.code == 2
+    with pytest.raises(SystemExit):
+        report_cmd.main([str(subject_dir / "corpus.npz"), *retarget_inputs])  # both CORPUS and --retarget
+    with pytest.raises(SystemExit):
+        report_cmd.main([str(subject_dir / "corpus.npz"), "--poses", "p.json", *common])  # --poses alone
     assert not (tmp_path / "r").exists()

@@ -454,7 +454,7 @@ def _rotate_derivative(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``d (R(q) v) / dq`` (3, 4) at a unit quaternion, from ``R v = v + 2w u x v + 2 u x (u x v)``."""
     w, u = q[0], q[1:]
     out = np.empty((3, 4))
-    out[:, 0] = 2.0 * np.cross(u, v)
+    out[:, 0] = 2.0 * _cross(u, v[None])[0]
     out[:, 1:] = -2.0 * w * _skew(v) + 2.0 * ((u @ v) * np.eye(3) + np.outer(u, v) - 2.0 * np.outer(v, u))
     return out
 
@@ -481,39 +481,42 @@ def _rotation_from_rotvec(r: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------- the solve
 class _SampleCost(pyceres.CostFunction):
-    """Eq. 10 and 11 for one sample: the chin on the new envelope, the correction small."""
+    """Eq. 10 and 11 for one sample: the chin on the new envelope, the correction small.
+
+    The parts of the Jacobian that do not depend on the parameters are built once.
+    """
 
     def __init__(self, motion, chin_goal, axes, p, reach, weights: RetargetWeights):
         pyceres.CostFunction.__init__(self)
-        self._r, self._u = motion[:3, :3], motion[:3, 3]
-        self._goal, self._a, self._p, self._reach = chin_goal, axes, p, reach
-        self._w0, self._w1 = np.sqrt(weights.target), np.sqrt(weights.similar)
+        w0, w1 = np.sqrt(weights.target), np.sqrt(weights.similar)
+        self._ra = motion[:3, :3] @ axes.T  # reference motion after the change into the rig frame's axes
+        self._u, self._goal, self._a, self._p = motion[:3, 3], chin_goal, axes, p
+        self._w0, self._k = w0, 2.0 * reach * w1
+        self._jq = np.zeros((9, 4))
+        self._jq[3:6, 1:] = self._k * np.eye(3)
+        jt = np.zeros((9, 3))
+        jt[:3], jt[6:] = w0 * axes, w1 * np.eye(3)
+        self._jt = jt.ravel()
+        self._w1 = w1
         self.set_num_residuals(9)
         self.set_parameter_block_sizes([4, 3, 3])
 
     def Evaluate(self, parameters, residuals, jacobians):
         q, t, o = parameters
-        a = self._a
-        local = self._r @ (a.T @ (self._p - o)) + self._u
+        local = self._ra @ (self._p - o) + self._u
         rq = _rotation_from_quaternion(q)
-        chin = o + a @ (rq @ local + t)
-        residuals[:3] = self._w0 * (chin - self._goal)
-        residuals[3:6] = self._w1 * 2.0 * self._reach * q[1:]
+        residuals[:3] = self._w0 * (o + self._a @ (rq @ local + t) - self._goal)
+        residuals[3:6] = self._k * q[1:]
         residuals[6:] = self._w1 * t
         if jacobians is not None:
             if jacobians[0] is not None:
-                jq = np.zeros((9, 4))
-                jq[:3] = self._w0 * a @ _rotate_derivative(q, local)
-                jq[3:6, 1:] = self._w1 * 2.0 * self._reach * np.eye(3)
-                jacobians[0][:] = jq.ravel()
+                self._jq[:3] = self._w0 * self._a @ _rotate_derivative(q, local)
+                jacobians[0][:] = self._jq.ravel()
             if jacobians[1] is not None:
-                jt = np.zeros((9, 3))
-                jt[:3] = self._w0 * a
-                jt[6:] = self._w1 * np.eye(3)
-                jacobians[1][:] = jt.ravel()
+                jacobians[1][:] = self._jt
             if jacobians[2] is not None:
                 jo = np.zeros((9, 3))
-                jo[:3] = self._w0 * (np.eye(3) - a @ rq @ self._r @ a.T)
+                jo[:3] = self._w0 * (np.eye(3) - self._a @ rq @ self._ra)
                 jacobians[2][:] = jo.ravel()
         return True
 
@@ -522,46 +525,53 @@ class _BendCost(pyceres.CostFunction):
     """Second-order smoothness at one node: the lattice Laplacian of the correction field.
 
     ``sum_j c_j [2 reach vec(conj(q_i) q_j), t_j - t_i]`` over the node's
-    neighbours ``j`` with weights ``c_j`` (1 / spacing^2).
+    neighbours ``j`` with weights ``c_j`` (1 / spacing^2); vectorised over
+    the neighbours, with the constant translation Jacobians built once.
     """
 
     def __init__(self, reach: float, coefficients: np.ndarray):
         pyceres.CostFunction.__init__(self)
         self._c = np.asarray(coefficients, dtype=np.float64)
-        self._reach2 = 2.0 * reach
+        self._k = 2.0 * reach
+        eye = np.vstack([np.zeros((3, 3)), np.eye(3)])
+        self._jt_self = (-self._c.sum() * eye).ravel()
+        self._jt = [(c * eye).ravel() for c in self._c]
         self.set_num_residuals(6)
         self.set_parameter_block_sizes([4, 3] * (1 + len(self._c)))
 
     def Evaluate(self, parameters, residuals, jacobians):
         qi, ti = parameters[0], parameters[1]
-        wi, ui = qi[0], qi[1:]
-        k = self._reach2
-        rot = np.zeros(3)
-        trans = np.zeros(3)
-        jqi = np.zeros((3, 4))
-        for n, c in enumerate(self._c):
-            qj, tj = parameters[2 + 2 * n], parameters[3 + 2 * n]
-            wj, uj = qj[0], qj[1:]
-            rot += c * (wi * uj - wj * ui - np.cross(ui, uj))
-            trans += c * (tj - ti)
-            if jacobians is not None:
-                jqi[:, 0] += c * uj
-                jqi[:, 1:] += c * (-wj * np.eye(3) + _skew(uj))
-                if jacobians[2 + 2 * n] is not None:
-                    j = np.zeros((6, 4))
-                    j[:3, 0] = -k * c * ui
-                    j[:3, 1:] = k * c * (wi * np.eye(3) - _skew(ui))
-                    jacobians[2 + 2 * n][:] = j.ravel()
-                if jacobians[3 + 2 * n] is not None:
-                    jacobians[3 + 2 * n][:] = np.vstack([np.zeros((3, 3)), c * np.eye(3)]).ravel()
-        residuals[:3] = k * rot
-        residuals[3:] = trans
-        if jacobians is not None:
-            if jacobians[0] is not None:
-                jacobians[0][:] = np.vstack([k * jqi, np.zeros((3, 4))]).ravel()
-            if jacobians[1] is not None:
-                jacobians[1][:] = np.vstack([np.zeros((3, 3)), -self._c.sum() * np.eye(3)]).ravel()
+        qj = np.array(parameters[2::2])
+        tj = np.array(parameters[3::2])
+        c, k = self._c, self._k
+        wi, ui, wj, uj = qi[0], qi[1:], qj[:, 0], qj[:, 1:]
+        vec = wi * uj - wj[:, None] * ui - _cross(ui, uj)
+        residuals[:3] = k * (c @ vec)
+        residuals[3:] = c @ tj - c.sum() * ti
+        if jacobians is None:
+            return True
+        if jacobians[0] is not None:
+            cu = c @ uj
+            jq = np.zeros((6, 4))
+            jq[:3, 0] = k * cu
+            jq[:3, 1:] = k * (-(c @ wj) * np.eye(3) + _skew(cu))
+            jacobians[0][:] = jq.ravel()
+        if jacobians[1] is not None:
+            jacobians[1][:] = self._jt_self
+        base = np.zeros((6, 4))
+        base[:3, 0] = -k * ui
+        base[:3, 1:] = k * (wi * np.eye(3) - _skew(ui))
+        for n, cn in enumerate(c):
+            if jacobians[2 + 2 * n] is not None:
+                jacobians[2 + 2 * n][:] = (cn * base).ravel()
+            if jacobians[3 + 2 * n] is not None:
+                jacobians[3 + 2 * n][:] = self._jt[n]
         return True
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of a (3,) vector with rows of (n, 3): cheaper than ``np.cross`` on tiny arrays."""
+    return np.stack([a[1] * b[:, 2] - a[2] * b[:, 1], a[2] * b[:, 0] - a[0] * b[:, 2], a[0] * b[:, 1] - a[1] * b[:, 0]], 1)
 
 
 class _PoseCost(pyceres.CostFunction):
