@@ -125,3 +125,28 @@ def test_poses_file_units_and_landmark_poses(files, tmp_path):
         load_target_poses(_edited(target, tmp_path, lambda d: d["poses"][0]["chin"].__setitem__(1, 0.0)))
     with pytest.raises(InputError, match="not found"):
         load_target_poses(tmp_path / "missing.json")
+
+
+def test_character_meshes_from_a_usd_asset_in_other_units(tmp_path):
+    from pxr import Gf, UsdGeom
+
+    from usdjaw.author.character_meshes import read_character_meshes
+    from usdjaw.errors import MeshError
+
+    subject = cached_subject("human_b")
+    stage = Usd.Stage.CreateNew(str(tmp_path / "creature.usda"))
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    UsdGeom.Xform.Define(stage, "/Creature").AddTranslateOp().Set(Gf.Vec3d(1.0, 0.0, 0.0))
+    for name, mesh in (("LowerJaw_mandible", subject.mandible), ("Skull", subject.skull)):
+        geo = UsdGeom.Mesh.Define(stage, f"/Creature/{name}")
+        geo.CreatePointsAttr([Gf.Vec3f(*(p / 10.0)) for p in mesh.vertices])
+        geo.CreateFaceVertexCountsAttr([3] * len(mesh.faces))
+        geo.CreateFaceVertexIndicesAttr(np.asarray(mesh.faces).ravel().tolist())
+    stage.Save()
+    meshes = read_character_meshes(tmp_path / "creature.usda")
+    np.testing.assert_allclose(meshes.mandible.vertices, subject.mandible.vertices + [10.0, 0.0, 0.0], atol=1e-3)
+    assert meshes.skull is not None and len(meshes.skull.vertices) == len(subject.skull.vertices)
+    UsdGeom.Mesh.Define(stage, "/Creature/Jaw_spare")
+    stage.Save()
+    with pytest.raises(MeshError, match="which Mesh is the mandible"):
+        read_character_meshes(tmp_path / "creature.usda")
