@@ -123,3 +123,19 @@ def test_bad_poses_are_refused():
     with pytest.raises(FitError, match="preset"):
         retarget_rig(rig, poses, landmarks=lm, weights="dragon")
     assert set(RETARGET_PRESETS) == {"human", "creature"}
+
+
+def test_full_adaptation_tolerates_annotation_noise():
+    """Hand-clicked teeth: every landmark of every pose off by 0.1 mm (sigma), in the neutral and the posed frame."""
+    from usdjaw.capture.synthetic.subject import teeth_landmarks
+    from usdjaw.solve.procrustes import kabsch
+
+    target = cached_subject("human_b")
+    neutral = teeth_landmarks(target.landmarks)
+    rng = np.random.default_rng(5)
+    poses = []
+    for pose in target_poses(target):
+        posed = transform_points(pose.transform, neutral) + rng.normal(0.0, 0.1, (3, 3))
+        poses.append(TargetPose(pose.name, posed[0], kabsch(neutral + rng.normal(0.0, 0.1, (3, 3)), posed)))
+    errors = take_errors(retarget_rig(cached_rig("human_a"), poses, landmarks=target.landmarks).rig, target)
+    assert errors.mean() <= 0.3 and np.percentile(errors, 95) <= 0.5
