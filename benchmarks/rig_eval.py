@@ -3,7 +3,7 @@
 Prints, for 9,000 frames of the default synthetic subject:
 - the full empirical-rig fit time (target <= 15 s);
 - batched sliders -> pose and chin -> pose throughput (target >= 1,000,000 poses/s on 2 cores);
-- single-query latency, median of 2,000 calls (target <= 50 us);
+- single-query latency of both, median of 2,000 calls (target <= 50 us);
 - chin -> pose accuracy on the held-out take, and the same accuracy and speed for
   ``scipy.interpolate.RBFInterpolator`` fitted on the same (chin point, Theta) pairs.
 
@@ -25,6 +25,16 @@ def timed(fn, *args, repeat: int = 3):
         out = fn(*args)
         best = min(best, time.perf_counter() - t0)
     return best, out
+
+
+def median_latency_us(fn, queries) -> float:
+    """Median time (us) of ``fn`` called on one query at a time."""
+    times = []
+    for q in queries:
+        t = time.perf_counter()
+        fn(q)
+        times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1e6)
 
 
 def main() -> None:
@@ -55,14 +65,16 @@ def main() -> None:
     sliders = rng.random((args.queries, 3))
     chin_q = rig.chin_from_sliders(sliders)
     t_sliders, _ = timed(rig.pose_from_sliders, sliders)
+    # The first large chin batch also builds the envelope's inside/outside grid, once.
+    t0 = time.perf_counter()
+    rig.pose_from_chin(chin_q)
+    t_chin_first = time.perf_counter() - t0
     t_chin, _ = timed(rig.pose_from_chin, chin_q)
 
-    singles = []
-    for s in sliders[:2000]:
-        t = time.perf_counter()
-        rig.pose_from_sliders(s)
-        singles.append(time.perf_counter() - t)
-    latency_us = float(np.median(singles) * 1e6)
+    latency_us = {
+        name: median_latency_us(fn, queries[:2000])
+        for name, fn, queries in (("sliders", rig.pose_from_sliders, sliders), ("chin", rig.pose_from_chin, chin_q))
+    }
 
     take = subject.take.poses
     chin_take = transform_points(take, lm["chin"])
@@ -86,8 +98,10 @@ def main() -> None:
     print(f"empirical rig, {args.frames} frames of the default synthetic subject, {args.queries} queries")
     print(f"  full fit: {fit_seconds:.2f} s (target <= 15 s); {rig.stats.get('centers')} centres")
     print(f"  sliders -> pose: {args.queries / t_sliders:,.0f} poses/s (target >= 1,000,000)")
-    print(f"  chin -> pose:    {args.queries / t_chin:,.0f} poses/s (incl. projection onto the envelope)")
-    print(f"  single query (sliders -> pose): median {latency_us:.1f} us (target <= 50 us)")
+    print(f"  chin -> pose:    {args.queries / t_chin:,.0f} poses/s (incl. projection; target >= 1,000,000)")
+    print(f"                   first batch {t_chin_first:.2f} s (incl. building the envelope's inside/outside grid)")
+    for name, us in latency_us.items():
+        print(f"  single query ({name} -> pose): median {us:.1f} us (target <= 50 us)")
     print("  held-out take, chin -> pose, weighted vertex error (mm):")
     print(f"    usdjaw empirical rig     mean {ours_err.mean_mm:.4f}  p95 {ours_err.p95_mm:.4f}  max {ours_err.max_mm:.4f}")
     print(f"    scipy RBFInterpolator    mean {peer_err.mean_mm:.4f}  p95 {peer_err.p95_mm:.4f}  max {peer_err.max_mm:.4f}")

@@ -33,12 +33,12 @@ def check_sliders(sliders: ArrayLike, name: str = "sliders") -> np.ndarray:
     if s.ndim not in (1, 2) or s.shape[-1] != 3:
         raise InputError(f"{name} must have shape (3,) or (N, 3), got {s.shape}")
     s = s.reshape(-1, 3)
-    finite = np.isfinite(s).all(axis=1)
-    if not finite.all():
-        raise InputError(f"{name} row {int(np.flatnonzero(~finite)[0])} is NaN or infinite; sliders must be numbers")
-    outside = (s < 0.0) | (s > 1.0)
-    if outside.any():
-        rows = np.flatnonzero(outside.any(axis=1))
+    # Cheap whole-array checks first; rows are only located on failure (a single query counts calls).
+    if not np.isfinite(s).all():
+        bad = int(np.flatnonzero(~np.isfinite(s).all(axis=1))[0])
+        raise InputError(f"{name} row {bad} is NaN or infinite; sliders must be numbers")
+    if s.min(initial=0.0) < 0.0 or s.max(initial=1.0) > 1.0:
+        rows = np.flatnonzero(((s < 0.0) | (s > 1.0)).any(axis=1))
         warnings.warn(
             f"{len(rows)} slider value(s) outside [0, 1] were clamped (first at row {rows[0]})",
             UsdjawWarning,

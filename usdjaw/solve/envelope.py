@@ -34,16 +34,28 @@ of the cube, ``p(s) = p(c) + J(c) (s - c)`` with ``c = clip(s, 0, 1)``: C1,
 invertible near the envelope and linear far from it, so :meth:`Envelope.sliders`
 returns unclamped coordinates for points outside (``s`` outside
 ``[0, 1]^3``) and ``points(sliders(q)) == q`` wherever the inverse exists.
+
+Inside tests are what direct manipulation pays for, so once an envelope has
+been asked about many points it builds a grid of cells over its bounding box
+(:meth:`Envelope._voxels`): cells that the surface provably does not cross are
+wholly inside or outside, and points in the thin band of cells along the
+surface are decided by Newton steps whose convergence the Newton-Kantorovich
+theorem certifies. Only points near the surface within the certificate's
+margin, and outside points (which need the projection anyway), take the exact
+inverse, so :meth:`Envelope.project` and :meth:`Envelope.contains` return
+what the inverse alone would.
 """
 
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy import ndimage
 from scipy.interpolate import make_interp_spline
 from scipy.spatial import cKDTree
 
@@ -62,10 +74,19 @@ _CONVERGED = 1e-9  # relative to the envelope's size: residual of a converged in
 _RETRIES = 3  # further starting samples for points whose inverse (or closest point) search fails
 _RETRY_DISTANCE = 1e-3  # relative to the size: a closest point this near needs no second search
 _POINTS_PER_CELL_LOOP = 512  # above this many points per cell on average, evaluate cell by cell
+_FEW_POINTS = 4  # up to this many points, evaluate one by one without per-array numpy overhead
 _GATHER_CHUNK = 8192  # points per chunk when gathering cell coefficients (bounds memory)
 _PROJECT_ITERATIONS = 40
 _MAX_STEP = 0.25  # largest Newton step in s per iteration (trust region)
 _DAMPING_FLOOR = 1e-9  # relative to the largest diagonal entry of J^T J
+_VOXELS = 2**22  # cells of the inside/outside grid over the bounding box: ~20 MB of slots, ~10 MB of band models
+_VOXEL_AFTER = 200_000  # points asked about after which the grid is built: it costs about as many inverses
+_SAFETY = 1.5  # factor on derivative bounds estimated from dense samples (the spline varies slowly between them)
+_FACE_COARSE = 65  # samples per side of each face for its derivative bound (about 6 per spline piece)
+_CERTIFY_STEPS = 8  # Newton steps a band point may take before the exact inverse decides it
+_REPRESENTATIVES = 16  # voxels per connected region classified by the exact inverse
+_CURVATURE_SAMPLES = 4  # per spline piece and axis, for the bound on the second derivatives
+_INSIDE_SLOT, _UNKNOWN_SLOT = -1, -2  # grid cells certainly inside / to be decided by the exact inverse
 
 
 @dataclass(frozen=True)
@@ -156,6 +177,14 @@ def _monomials(tau: np.ndarray, degree: int, order: int, scale) -> np.ndarray:
     return powers
 
 
+def _scalar_monomials(tau: float, scale: float, degree: int, order: int) -> list[float]:
+    """:func:`_monomials` of one coordinate, in Python floats."""
+    if order == 0:
+        return [tau**a for a in range(degree + 1)]
+    factor = scale**order
+    return [math.perm(a, order) * tau ** (a - order) * factor if a >= order else 0.0 for a in range(degree + 1)]
+
+
 class _PiecewiseVolume:
     """The tensor spline of a node grid as one polynomial per cell (a product of pieces), evaluated cell by cell.
 
@@ -174,6 +203,11 @@ class _PiecewiseVolume:
         coef = np.einsum("ybi,zcijd->zcybjd", py, coef)
         coef = np.einsum("xaj,zcybjd->zyxacbd", px, coef)
         self.coef = np.ascontiguousarray(coef.reshape(len(pz) * len(py) * len(px), px.shape[1], -1))
+        # Python copies of the axes' piece tables, z first, for the point-by-point path.
+        self._locators = [
+            (a.intervals, a.pieces, a.degree, a.node_piece.tolist(), a.node_start.tolist(), a.node_scale.tolist())
+            for a in self.axes[::-1]
+        ]
 
     def cells(self, s: np.ndarray) -> np.ndarray:
         """Cell (N,) of points ``s`` (N, 3) in the cube."""
@@ -196,9 +230,13 @@ class _PiecewiseVolume:
 
         ``orders`` lists derivative orders ``(ox, oy, oz)``; returns one (N, 3)
         array per entry, ``(0, 0, 0)`` being the value. Many points per cell
-        are evaluated cell by cell (one matrix product each); few points, by
-        gathering each point's cell coefficients (no per-cell Python loop).
+        are evaluated cell by cell (one matrix product each); fewer, by
+        gathering each point's cell coefficients (no per-cell Python loop);
+        a handful, one by one in Python floats (a single query's latency is
+        the count of numpy calls).
         """
+        if len(s) <= _FEW_POINTS:
+            return self._evaluate_few(s, orders)
         if len(s) >= _POINTS_PER_CELL_LOOP * len(self.coef):
             return self._evaluate_by_cell(s, orders)
         out = [np.empty((len(s), 3)) for _ in orders]
@@ -209,6 +247,23 @@ class _PiecewiseVolume:
                 target[chunk] = values
         return out
 
+    def _evaluate_few(self, s: np.ndarray, orders) -> list[np.ndarray]:
+        """:meth:`evaluate` point by point: cell and monomials in Python floats, then one product."""
+        rows = []
+        for point in s.tolist():
+            cell, local = 0, []
+            for (intervals, pieces, degree, node_piece, node_start, node_scale), t in zip(self._locators, point[::-1]):
+                k = min(int(t * intervals), intervals - 1)
+                cell = cell * pieces + node_piece[k]  # row-major over (z, y, x)
+                local.append(((t - node_start[k]) * node_scale[k], node_scale[k], degree))
+            z, y, x = local
+            u = [_scalar_monomials(*x, ox) for ox, _, _ in orders]
+            zy = [[a * b for a in _scalar_monomials(*z, oz) for b in _scalar_monomials(*y, oy)] for _, oy, oz in orders]
+            # The cell's coefficients are ordered (x, z, y): the tensor basis is u outer zy.
+            basis = (np.array(u)[:, :, None] * np.array(zy)[:, None, :]).reshape(len(orders), -1)
+            rows.append(basis @ self.coef[cell].reshape(-1, 3))
+        return list(np.array(rows).reshape(len(s), len(orders), 3).transpose(1, 0, 2))
+
     def _evaluate_cells(self, coef: np.ndarray, tau: np.ndarray, scale, orders) -> list[np.ndarray]:
         """Values at points with local coordinates ``tau`` (3, n) and scales (3, n) or (3,).
 
@@ -216,16 +271,21 @@ class _PiecewiseVolume:
         """
         n = tau.shape[1]
         powers: dict[tuple[int, int], np.ndarray] = {}
+        # Orders share their x and (y, z) factors (the value and d/dx share y and z): compute each once.
+        along_x: dict[int, np.ndarray] = {}
+        zy: dict[tuple[int, int], np.ndarray] = {}
         result = []
-        for derivative in orders:
-            for i, o in enumerate(derivative):
+        for ox, oy, oz in orders:
+            for i, o in enumerate((ox, oy, oz)):
                 if (i, o) not in powers:
                     powers[i, o] = _monomials(tau[i], self.axes[i].degree, o, scale[i])
-            u, v, w = (powers[i, o] for i, o in enumerate(derivative))
-            zy = (w[:, :, None] * v[:, None, :]).reshape(n, -1)
-            # Batched matmuls: several times faster than the equivalent einsums.
-            along_x = (u @ coef) if coef.ndim == 2 else np.matmul(u[:, None, :], coef)[:, 0]
-            result.append(np.matmul(zy[:, None, :], along_x.reshape(n, -1, 3))[:, 0])
+            if ox not in along_x:
+                u = powers[0, ox]
+                # Batched matmuls: several times faster than the equivalent einsums.
+                along_x[ox] = ((u @ coef) if coef.ndim == 2 else np.matmul(u[:, None, :], coef)[:, 0]).reshape(n, -1, 3)
+            if (oy, oz) not in zy:
+                zy[oy, oz] = (powers[2, oz][:, :, None] * powers[1, oy][:, None, :]).reshape(n, 1, -1)
+            result.append(np.matmul(zy[oy, oz], along_x[ox])[:, 0])
         return result
 
     def _evaluate_by_cell(self, s: np.ndarray, orders) -> list[np.ndarray]:
@@ -284,6 +344,77 @@ def _solve3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([np.einsum("ni,ni->n", c, b) for c in (c0, c1, c2)], axis=-1) / det[:, None]
 
 
+def _cyclic_entries(rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Flat indices (9,) into a row-major 3 x 3 matrix of the entries ``[rows[i], cols[j]]``."""
+    return (3 * rows[:, None] + cols).ravel()
+
+
+# Cofactor (i, j) of a 3 x 3 matrix is a[i+1, j+1] a[i+2, j+2] - a[i+2, j+1] a[i+1, j+2] (indices mod 3).
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
+_COFACTOR_TERMS = tuple(
+    _cyclic_entries(r, c) for r, c in ((_NEXT, _NEXT), (_AFTER, _AFTER), (_AFTER, _NEXT), (_NEXT, _AFTER))
+)
+
+
+def _inverse3(a: np.ndarray) -> np.ndarray:
+    """Batched inverse of (N, 3, 3) matrices by the adjugate; singular ones give inf or NaN.
+
+    The cofactors come from four gathers of the flattened matrices (``np.cross``
+    costs dozens of numpy calls, which a single query notices); see
+    :func:`_solve3` for why not LAPACK.
+    """
+    flat = a.reshape(len(a), 9)
+    nn, aa, an, na = (np.take(flat, terms, axis=1) for terms in _COFACTOR_TERMS)
+    cofactor = (nn * aa - an * na).reshape(-1, 3, 3)
+    det = np.einsum("ni,ni->n", a[:, :, 0], cofactor[:, :, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return cofactor.transpose(0, 2, 1) / det[:, None, None]
+
+
+@dataclass(frozen=True)
+class _VoxelGrid:
+    """Axis-aligned cells over the envelope that answer "inside?" without the Newton inverse.
+
+    Each cell holds a slot: :data:`_INSIDE_SLOT` when the whole cell lies in
+    the envelope, :data:`_UNKNOWN_SLOT` when the exact inverse must decide
+    (outside, or off the grid), or, for the cells the surface may cross (the
+    band), the index of a linear model ``s ~ K q + b`` of the inverse about
+    the cell's centre, from which a Newton step or two decide most points.
+    """
+
+    origin: np.ndarray  # (3,) corner of cell (0, 0, 0), mm
+    size: float  # cell edge, mm
+    shape: tuple[int, int, int]
+    slots: np.ndarray  # (prod(shape),) int32, row-major over (x, y, z)
+    inverse_jacobian: np.ndarray  # (M, 3, 3) float32, K of each band cell
+    offset: np.ndarray  # (M, 3) float32, b of each band cell
+    curvature: float  # bound on |d^2 p / ds^2| (mm), the Lipschitz constant of the Jacobian
+
+    def slot(self, q: np.ndarray) -> np.ndarray:
+        """Slot (N,) of points (N, 3); off the grid :data:`_UNKNOWN_SLOT`."""
+        if len(q) <= _FEW_POINTS:  # a single query pays per numpy call: Python floats
+            return np.array([self._slot_of(point) for point in q.tolist()], dtype=np.intp)
+        ijk = np.floor((q - self.origin) * (1.0 / self.size)).astype(np.intp)
+        nx, ny, nz = self.shape
+        on_grid = (ijk >= 0).all(axis=1) & (ijk[:, 0] < nx) & (ijk[:, 1] < ny) & (ijk[:, 2] < nz)
+        cell = np.where(on_grid, (ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2], 0)
+        return np.where(on_grid, self.slots[cell], _UNKNOWN_SLOT)
+
+    def _slot_of(self, point: list[float]) -> int:
+        """:meth:`slot` of one point, in Python floats (the same arithmetic, so the same cell)."""
+        cell, scale = 0, 1.0 / self.size
+        for x, o, n in zip(point, self.origin.tolist(), self.shape):
+            k = math.floor((x - o) * scale)
+            if not 0 <= k < n:
+                return _UNKNOWN_SLOT
+            cell = cell * n + k
+        return int(self.slots[cell])
+
+    def guess(self, q: np.ndarray, slot: np.ndarray) -> np.ndarray:
+        """Linear estimate (N, 3) of the inverse at points (N, 3) of band cells ``slot`` (N,)."""
+        return np.einsum("nij,nj->ni", self.inverse_jacobian[slot], q) + self.offset[slot]
+
+
 class Envelope:
     """Posselt's envelope of motion: a smooth bijective map from the unit cube to chin positions.
 
@@ -331,6 +462,7 @@ class Envelope:
         self._grid = grid
         self._volume = _PiecewiseVolume(grid)
         self._scale = float(np.ptp(grid.reshape(-1, 3), axis=0).max())
+        self._inverted = 0  # points asked about before the grid exists, see _certainly_inside
 
     # ------------------------------------------------------------------ data
     @property
@@ -526,6 +658,130 @@ class Envelope:
             done[act] = (cost[act] <= tol) | (small & good) | (damping[act] > 1e8)
         return s
 
+    # ------------------------------------------------------------------ inside/outside grid
+    @functools.cached_property
+    def _voxels(self) -> _VoxelGrid:
+        """The inside/outside grid (:class:`_VoxelGrid`), built on first use.
+
+        The envelope's surface is the image of the cube's faces. Each face is
+        sampled so densely that every surface point lies within ``delta`` of a
+        sample (from a bound on the face's derivatives), so a cell more than
+        ``delta`` from every sample meets no surface and lies wholly inside or
+        wholly outside. Those cells form connected regions, each classified by
+        the exact inverse at a few of its cells; a region is trusted as inside
+        only when they all agree. The band of cells near the samples gets a
+        linear model of the inverse about its centre instead, a start for the
+        certified Newton steps of :meth:`_certainly_inside`.
+        """
+        rates, corners = [], []
+        for axis, side in _FACES:
+            s, free = _face_samples(axis, side, _FACE_COARSE)
+            p, jac = self._extended(s, jacobian=True)
+            # mm per unit s along the face's two free axes: they bound the gap between samples.
+            rates.append(_SAFETY * np.linalg.norm(jac[:, :, free], axis=1).max(axis=0).sum())
+            corners.append(p)
+        extent = np.ptp(np.concatenate(corners), axis=0)
+        size = float(np.prod(extent) / _VOXELS) ** (1.0 / 3.0)
+        samples, delta = [], 0.0
+        for (axis, side), rate in zip(_FACES, rates):
+            intervals = max(1, math.ceil(rate / (2.0 * size)))  # a gap of at most one cell
+            samples.append(self._extended(_face_samples(axis, side, intervals + 1)[0], jacobian=False)[0])
+            delta = max(delta, rate / (2.0 * intervals))
+        surface = np.concatenate(samples)
+        reach = math.ceil(delta / size)  # cells a sample's delta-ball can touch, per axis
+        origin = surface.min(axis=0) - (reach + 1) * size
+        shape = tuple(int(n) for n in np.floor((surface.max(axis=0) - origin) / size) + reach + 2)
+        band = np.zeros(shape, dtype=bool)
+        band[tuple(np.floor((surface - origin) / size).astype(np.intp).T)] = True
+        band = ndimage.binary_dilation(band, np.ones((2 * reach + 1,) * 3, dtype=bool))
+        slots = np.full(band.size, _UNKNOWN_SLOT, dtype=np.int32)
+        self._classify_regions(slots, band, origin, size)
+        cells = np.flatnonzero(band.ravel())
+        centres = origin + (np.stack(np.unravel_index(cells, shape), axis=-1) + 0.5) * size
+        s = self._inverse(centres, None)
+        inverse = _inverse3(self._extended(s, jacobian=True)[1])
+        # The model only starts Newton (the certificate checks the result), so where the
+        # Jacobian is singular (at B) a constant guess will do.
+        inverse[~np.isfinite(inverse).all(axis=(1, 2))] = 0.0
+        slots[cells] = np.arange(len(cells))
+        offset = s - np.einsum("nij,nj->ni", inverse, centres)
+        # Single precision halves the models' memory; a start for Newton needs no more.
+        models = inverse.astype(np.float32), offset.astype(np.float32)
+        return _VoxelGrid(origin, size, shape, slots, *models, self._curvature_bound())
+
+    def _classify_regions(self, slots: np.ndarray, band: np.ndarray, origin: np.ndarray, size: float) -> None:
+        """Mark in ``slots`` the cells of the connected regions off the ``band`` that lie inside."""
+        labels, count = ndimage.label(~band)
+        flat = labels.ravel()
+        cells = np.flatnonzero(flat)
+        cells = cells[np.argsort(flat[cells], kind="stable")]
+        bounds = np.searchsorted(flat[cells], np.arange(1, count + 2))
+        picks = [
+            cells[np.linspace(a, b - 1, min(_REPRESENTATIVES, b - a)).astype(np.intp)] for a, b in itertools.pairwise(bounds)
+        ]
+        centres = origin + (np.stack(np.unravel_index(np.concatenate(picks), band.shape), axis=-1) + 0.5) * size
+        verdicts = np.split(_in_cube(self._inverse(centres, None)), np.cumsum([len(x) for x in picks])[:-1])
+        for (a, b), inside in zip(itertools.pairwise(bounds), verdicts):
+            if inside.all():
+                slots[cells[a:b]] = _INSIDE_SLOT
+
+    def _curvature_bound(self) -> float:
+        """Bound (mm) on the norm of the second derivatives ``d^2 p / ds^2``, the Lipschitz constant of J.
+
+        The Frobenius norm of the Hessian tensor, which bounds its operator
+        norm, maximised over a few samples per polynomial cell and times
+        :data:`_SAFETY`.
+        """
+        axes = []
+        for axis in self._volume.axes:
+            fractions = np.linspace(0.0, 1.0, _CURVATURE_SAMPLES + 1)[:-1]
+            axes.append(np.r_[(axis.breaks[:-1, None] + np.diff(axis.breaks)[:, None] * fractions).ravel(), 1.0])
+        s = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        pure = ((2, 0, 0), (0, 2, 0), (0, 0, 2))
+        values = self._volume.evaluate(s, pure + tuple(_MIXED.values()))
+        squares = [np.einsum("ni,ni->n", v, v) for v in values]
+        return _SAFETY * float(np.sqrt(sum(squares[:3]) + 2.0 * sum(squares[3:])).max())
+
+    def _certainly_inside(self, q: np.ndarray) -> np.ndarray:
+        """Which of (N, 3) points the grid proves inside (a new array); False means "ask the exact inverse".
+
+        Points in a band cell take Newton steps from the cell's linear model;
+        by the Newton-Kantorovich theorem, once ``beta L eta <= 1/2``
+        (``beta = |J^-1|``, ``eta`` the step, ``L`` the curvature bound) the
+        true inverse lies within ``eta`` of the stepped point, so a point that
+        far inside the cube is inside. (``L`` is sampled inside the cube; the
+        theorem's ball may reach up to ``2 eta`` beyond it, where the
+        continuation's curvature differs by third derivatives times that
+        distance, well within :data:`_SAFETY`.)
+        The grid is only built once the envelope has been asked about
+        :data:`_VOXEL_AFTER` points, about its cost.
+        """
+        if "_voxels" not in self.__dict__:
+            self._inverted += len(q)
+            if self._inverted < _VOXEL_AFTER:
+                return np.zeros(len(q), dtype=bool)
+        grid = self._voxels
+        slot = grid.slot(q)
+        inside = slot == _INSIDE_SLOT
+        band = np.flatnonzero(slot >= 0)
+        if band.size == 0:
+            return inside
+        s = grid.guess(q[band], slot[band])
+        for _ in range(_CERTIFY_STEPS):
+            p, jac = self._extended(s, jacobian=True)
+            inverse = _inverse3(jac)
+            step = np.einsum("nij,nj->ni", inverse, q[band] - p)
+            eta = np.sqrt(np.einsum("ni,ni->n", step, step))
+            beta = np.sqrt(np.einsum("nij,nij->n", inverse, inverse))
+            s += step
+            with np.errstate(invalid="ignore"):
+                proven = beta * grid.curvature * eta <= 0.5
+            inside[band] = proven & ~_outside_cube(s, -eta)
+            band, s = band[~proven], s[~proven]
+            if band.size == 0:
+                break
+        return inside
+
     # ------------------------------------------------------------------ inside / projection
     def contains(self, p: ArrayLike, tol_mm: float = 0.0) -> np.ndarray:
         """Whether chin positions lie in the envelope (or within ``tol_mm`` of it).
@@ -544,7 +800,10 @@ class Envelope:
             raise InputError(f"contains: tol_mm must be a finite number >= 0; got {tol_mm!r}")
         q, shape = _as_vectors(p, "p")
         if tol_mm == 0.0:
-            return _in_cube(self._inverse(q, None)).reshape(shape)
+            inside = self._certainly_inside(q)
+            rest = np.flatnonzero(~inside)
+            inside[rest] = _in_cube(self._inverse(q[rest], None))
+            return inside.reshape(shape)
         _, projected, _ = self.closest_sliders(q)
         return (np.linalg.norm(projected - q, axis=1) <= tol_mm).reshape(shape)
 
@@ -555,7 +814,9 @@ class Envelope:
         (Levenberg-Marquardt) on ``|p(s) - q|^2`` over ``s`` in the cube,
         started from the clamped inverse and, unless that lands very close,
         from the nearest few samples inside the cube: a local closest point,
-        which is the global one for points near the envelope.
+        which is the global one for points near the envelope. Points that the
+        inside/outside grid proves inside skip the inverse (see the module
+        docstring); the result is the same.
 
         Parameters
         ----------
@@ -567,7 +828,11 @@ class Envelope:
         was_inside : ndarray of bool, shape (...,)
         """
         q, shape = _as_vectors(p, "p")
-        _, projected, inside = self.closest_sliders(q)
+        inside = self._certainly_inside(q)
+        projected = q.copy()
+        rest = np.flatnonzero(~inside)
+        if rest.size:
+            _, projected[rest], inside[rest] = self.closest_sliders(q[rest])
         return projected.reshape(shape + (3,)), inside.reshape(shape)
 
     def closest_sliders(self, p: ArrayLike, guess: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -703,8 +968,14 @@ def _lm_step(jac: np.ndarray, r: np.ndarray, damping: np.ndarray, fixed: np.ndar
     return step * np.minimum(1.0, _MAX_STEP / np.maximum(size, 1e-300))
 
 
-def _outside_cube(s: np.ndarray, eps: float = 0.0) -> np.ndarray:
-    """Whether each (N, 3) ``s`` lies outside ``[-eps, 1 + eps]^3``; column-wise, which is faster than axis reductions."""
+def _outside_cube(s: np.ndarray, eps: float | np.ndarray = 0.0) -> np.ndarray:
+    """Whether each (N, 3) ``s`` lies outside ``[-eps, 1 + eps]^3`` (``eps`` a number or one per point).
+
+    Column-wise, which is faster than axis reductions.
+    """
+    if len(s) <= _FEW_POINTS:  # a single query pays per numpy call: Python floats
+        margins = eps.tolist() if isinstance(eps, np.ndarray) else [eps] * len(s)
+        return np.array([min(p) < -e or max(p) > 1.0 + e for p, e in zip(s.tolist(), margins)], dtype=bool)
     lo, hi = -eps, 1.0 + eps
     return (s[:, 0] < lo) | (s[:, 0] > hi) | (s[:, 1] < lo) | (s[:, 1] > hi) | (s[:, 2] < lo) | (s[:, 2] > hi)
 
@@ -712,3 +983,16 @@ def _outside_cube(s: np.ndarray, eps: float = 0.0) -> np.ndarray:
 def _in_cube(s: np.ndarray) -> np.ndarray:
     """Whether each (N, 3) ``s`` lies in the cube, up to round-off of the inverse."""
     return ~_outside_cube(s, _INSIDE_EPS)
+
+
+_FACES = tuple((axis, side) for axis in range(3) for side in (0.0, 1.0))
+
+
+def _face_samples(axis: int, side: float, n: int) -> tuple[np.ndarray, list[int]]:
+    """An ``n x n`` grid (n^2, 3) on the cube's face ``s[axis] = side``, and the face's two free axes."""
+    free = [i for i in range(3) if i != axis]
+    t = np.linspace(0.0, 1.0, n)
+    s = np.empty((n * n, 3))
+    s[:, axis] = side
+    s[:, free[0]], s[:, free[1]] = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
+    return s, free

@@ -131,6 +131,9 @@ _EVAL_THREADS = 2
 # OpenBLAS runs a matrix product single-threaded up to this many multiply-adds
 # (its SMP_THRESHOLD_MIN 65536 times GEMM_MULTITHREAD_THRESHOLD 4).
 _BLAS_SERIAL_MADDS = 4 * 65536
+# Up to this many points the exponents' features are built in Python floats:
+# a single query's latency is its count of numpy calls.
+_FEW_POINTS = 4
 # A denominator below this has underflowed (every centre > ~30 sigma away).
 _UNDERFLOW = 1e-250
 
@@ -351,6 +354,8 @@ def _exponent_basis(centers: np.ndarray, sigmas: np.ndarray) -> tuple[np.ndarray
 def _exponents(points: np.ndarray, offset: np.ndarray, basis: np.ndarray) -> np.ndarray:
     """``-|p - mu_i|^2 / (2 sigma_i^2)`` for every pair, shape (M, N)."""
     q = points - offset
+    if 0 < len(q) <= _FEW_POINTS:  # a single query pays per numpy call: the features in Python floats
+        return np.array([[x, y, z, x * x + y * y + z * z, 1.0] for x, y, z in q.tolist()]) @ basis
     feats = np.empty((len(q), 5))
     feats[:, :3] = q
     feats[:, 3] = np.einsum("ij,ij->i", q, q)
@@ -404,8 +409,7 @@ class _RigFrame:
         trig[:, 0] = 1.0
         np.cos(theta[:, :3], out=trig[:, 1:4])
         np.sin(theta[:, :3], out=trig[:, 4:7])
-        f = self._FACTORS
-        products = trig[:, f[0]] * trig[:, f[1]] * trig[:, f[2]]
+        products = trig[:, self._FACTORS].prod(axis=1)
         rot = (products @ self._products_to_rotation).reshape(m, 3, 3)
         u = theta[:, 3:] @ self._rc_t - self._origin
         out = np.empty((m, 4, 4))
