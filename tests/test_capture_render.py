@@ -77,7 +77,8 @@ def test_detected_tags_are_where_the_truth_projects_them(scene):
             # removes) sit near the true projection, in OpenCV's order.
             corners3d, cos = visible[int(tag)]
             err = np.linalg.norm(c.reshape(4, 2) - project(corners3d, block), axis=1)
-            assert err.max() < (1.5 if cos > 0.5 else 3.0), (cam.name, int(tag), err)
+            # At grazing views (cos < 0.5, steeper than 60 degrees) the bias reaches ~3 px.
+            assert err.max() < (1.5 if cos > 0.5 else 3.5), (cam.name, int(tag), cos, err)
             errors.append(err)
     assert len(errors) >= 50
     assert np.mean(errors) < 0.6

@@ -239,6 +239,16 @@ def test_choose_center_count(subject):
     assert choose_center_count(*args, (16, 32, 64, 128), rng=0) == (choice, errors)
 
 
+def test_short_corpus_offers_only_the_counts_it_supports(subject):
+    """240 frames: 192 train, so at most 38 centres at 5 points each; larger counts are skipped, not fatal."""
+    keep = slice(0, 240)
+    args = (subject["chin"][keep], subject["params"][keep], subject["frame"], subject["sample"])
+    choice, errors = choose_center_count(*args, (16, 32, 64, 128), rng=0)
+    assert sorted(errors) == [16, 32] and choice in (16, 32)
+    with pytest.raises(FitError, match="cannot fit 64 centres"):
+        choose_center_count(*args, (64, 128), rng=0)
+
+
 # ----------------------------------------------------------------- bad input
 
 

@@ -27,7 +27,7 @@ from usdjaw.capture.rig_layout import (
     default_cubes,
     default_rig,
     face_frame,
-    mouth_point,
+    rig_target,
     save_cameras,
     save_cubes,
 )
@@ -35,18 +35,22 @@ from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import atomic_outputs, check_outputs
 
 __all__ = [
+    "CALIBRATION_FILES",
+    "SEQUENCE_FILES",
     "BoardSpec",
     "Renderer",
+    "board_target",
+    "calibration_board_poses",
+    "calibration_files",
+    "default_session",
     "face_texture",
     "head_motion",
-    "calibration_board_poses",
-    "render_sequence",
-    "render_calibration",
-    "save_board",
-    "load_board",
     "image_path",
-    "default_session",
-    "board_target",
+    "load_board",
+    "render_calibration",
+    "render_sequence",
+    "save_board",
+    "sequence_files",
 ]
 
 #: Texture resolutions (pixels per mm) kept per face; the renderer uses the
@@ -55,11 +59,29 @@ __all__ = [
 TEXTURE_PPM = (48.0, 24.0, 12.0, 6.0)
 #: Intensities of black ink and white paper under full light, 8-bit.
 BLACK, WHITE = 25.0, 225.0
+#: What :func:`render_sequence` writes besides the images, by role.
+SEQUENCE_FILES = {"cameras": "cameras.json", "cubes": "cubes.json", "truth": "truth.npz"}
+#: What :func:`render_calibration` writes besides the images, by role.
+CALIBRATION_FILES = {"board": "board.json", "truth": "calib_truth.npz", "cameras_truth": "cameras_truth.json"}
 
 
 def image_path(root: os.PathLike | str, camera: str, frame: int) -> Path:
     """``DIR/<camera>/<frame:06d>.png`` (DESIGN §8)."""
     return Path(root) / camera / f"{int(frame):06d}.png"
+
+
+def sequence_files(out_dir: os.PathLike | str, cameras: list[Camera], frames: int) -> list[Path]:
+    """Every file :func:`render_sequence` writes for ``frames`` frames into ``out_dir``."""
+    out = Path(out_dir)
+    images = [image_path(out / "images", c.name, f) for f in range(frames) for c in cameras]
+    return [out / name for name in SEQUENCE_FILES.values()] + images
+
+
+def calibration_files(out_dir: os.PathLike | str, cameras: list[Camera], views: int) -> list[Path]:
+    """Every file :func:`render_calibration` writes for ``views`` board views into ``out_dir``."""
+    out = Path(out_dir)
+    images = [image_path(out / "calib", c.name, v) for v in range(views) for c in cameras]
+    return [out / name for name in CALIBRATION_FILES.values()] + images
 
 
 def face_texture(layout: CubeLayout, tag_id: int, ppm: float) -> np.ndarray:
@@ -504,9 +526,8 @@ def render_sequence(
         raise CaptureError(f"render_sequence: skull {skull.shape} and jaw {jaw.shape} must both be (F, 4, 4)")
     if any(c.pose_in_bone is None for c in layout.cubes):
         raise CaptureError("render_sequence: every cube needs pose_in_bone to be rendered")
-    paths = {"cameras": out / "cameras.json", "cubes": out / "cubes.json", "truth": out / "truth.npz"}
-    images = [image_path(out / "images", c.name, f) for f in range(len(skull)) for c in renderer.cameras]
-    check_outputs(list(paths.values()) + images, force)
+    paths = {role: out / name for role, name in SEQUENCE_FILES.items()}
+    check_outputs(sequence_files(out, renderer.cameras, len(skull)), force)
     jaw_world = skull @ jaw
     bone = {"skull": skull, "jaw": jaw_world}
     cube_poses = np.stack([bone[c.bone] @ c.pose_in_bone for c in layout.cubes], axis=1)
@@ -544,9 +565,8 @@ def render_calibration(
     from tqdm import tqdm
 
     out = Path(out_dir)
-    paths = {"board": out / "board.json", "truth": out / "calib_truth.npz", "cameras_truth": out / "cameras_truth.json"}
-    images = [image_path(out / "calib", c.name, v) for v in range(len(poses)) for c in renderer.cameras]
-    check_outputs(list(paths.values()) + images, force)
+    paths = {role: out / name for role, name in CALIBRATION_FILES.items()}
+    check_outputs(calibration_files(out, renderer.cameras, len(poses)), force)
     for v, pose in enumerate(tqdm(poses, desc="calibration views", disable=not progress, unit="view")):
         _write_images(out / "calib", v, renderer.render_board(spec, pose, v), force)
     save_board(paths["board"], spec, force=force)
@@ -565,5 +585,5 @@ def default_session(
 
 
 def board_target(landmarks: dict[str, np.ndarray]) -> np.ndarray:
-    """Where calibration boards are held: in front of the mouth, where the cubes are."""
-    return mouth_point(landmarks) + np.array([0.0, 0.0, 14.0])
+    """Where calibration boards are held: where the cameras aim, in the cubes' working volume."""
+    return rig_target(landmarks)

@@ -30,6 +30,7 @@ __all__ = [
     "default_rig",
     "default_cubes",
     "mouth_point",
+    "rig_target",
     "face_frame",
     "face_corners",
     "save_cameras",
@@ -210,6 +211,17 @@ def mouth_point(landmarks: dict[str, np.ndarray]) -> np.ndarray:
     return np.asarray(landmarks["chin"], float) + np.array([0.0, 18.0, 5.0])
 
 
+def rig_target(landmarks: dict[str, np.ndarray]) -> np.ndarray:
+    """Where the cameras aim: in front of the mouth and below it, mid-way through the jaw cubes' travel.
+
+    Aimed at the mouth itself, the jaw cubes leave the top of most images at
+    the widest openings (about 50 mm down), and the corpus would lose the
+    bottom of the envelope; 30 mm lower keeps the skull cubes and the jaw
+    cubes in every view from teeth together to the widest opening.
+    """
+    return mouth_point(landmarks) + np.array([0.0, -30.0, 14.0])
+
+
 def default_rig(landmarks: dict[str, np.ndarray], scale: float = 1.0, distance: float = 320.0) -> list[Camera]:
     """Eight cameras in pairs (left, right, front, below) looking at the mouth, as in the paper.
 
@@ -226,7 +238,7 @@ def default_rig(landmarks: dict[str, np.ndarray], scale: float = 1.0, distance: 
     -------
     cameras : list of Camera
     """
-    target = mouth_point(landmarks) + np.array([0.0, 0.0, 14.0])
+    target = rig_target(landmarks)
     w, h, f = round(1920 * scale), round(1200 * scale), 3200.0 * scale
     # (name, azimuth about +Y from +Z towards +X, elevation), degrees; the
     # distance varies a little per camera so the rig is not symmetric.

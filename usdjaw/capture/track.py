@@ -82,6 +82,8 @@ class TrackOptions:
     max_rms_px : float
         A corner pose whose reprojection RMS exceeds this is not trusted: the
         cube counts as unseen in that frame.
+    min_views : int
+        A cube seen in fewer cameras than this is not trusted either.
     max_refine_mm, max_refine_deg : float
         A photometric result farther than this from the corner pose is
         rejected (the corner pose is kept and the frame's log says so).
@@ -95,6 +97,7 @@ class TrackOptions:
     min_cos: float = 0.35
     psf_px: float = 0.8
     max_rms_px: float = 2.0
+    min_views: int = 2
     max_refine_mm: float = 0.5
     max_refine_deg: float = 1.0
 
@@ -500,8 +503,9 @@ class Tracker:
             seconds["pose"] += tb - ta
             views = len({o[0] for o in used})
             result = CubeObservation(tags=len(used), views=views, rms_px=rms)
-            # One tag in one view has a mirror-ambiguous pose; a large RMS means misdetections.
-            if (len(used) < 2 and views < 2) or rms > self.options.max_rms_px:
+            # In one view a 1 cm cube's depth and tilt are barely constrained (one tag is even
+            # mirror-ambiguous; two tags still land millimetres off); a large RMS means misdetections.
+            if views < self.options.min_views or rms > self.options.max_rms_px:
                 problems.append(f"cube {cube.name}: {len(used)} tag(s) in {views} view(s), corner RMS "
                                 f"{rms:.2f} px; pose not trusted, cube counted as unseen")
                 cubes[cube.name] = result

@@ -76,38 +76,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from usdjaw.capture.render import (
-        BoardSpec,
-        board_target,
-        calibration_board_poses,
-        default_session,
-        head_motion,
-        render_calibration,
-        render_sequence,
-    )
+    from usdjaw.capture.session import render_session
     from usdjaw.capture.synthetic.subject import make_subject
 
     if args.frames < 1 or args.stride < 1 or args.calib_views < 0 or not 0.1 <= args.scale <= 4:
         raise CaptureError("--frames and --stride must be >= 1, --calib-views >= 0, --scale in [0.1, 4]")
     take_frames = max(60, args.frames * args.stride)
     subject = make_subject(args.subject, 60, args.seed, take_frames=take_frames, noise=False)
-    renderer = default_session(subject.landmarks, scale=args.scale, seed=args.seed)
-    rng = np.random.default_rng([args.seed, 7])
-    skull = head_motion(args.frames, rng, static=args.static)
     take = subject.take.poses
     if args.static:
         jaw = np.repeat(take[len(take) // 2][None], args.frames, 0)
     else:
         jaw = take[:: args.stride][: args.frames].copy()
     jaw[0] = np.eye(4)  # the neutral frame the tracker measures the cube offsets at
-    progress = not args.quiet
-    paths = render_sequence(args.out, renderer, skull, jaw, force=args.force, progress=progress)
-    if args.calib_views:
-        spec = BoardSpec()
-        poses = calibration_board_poses(
-            renderer.cameras, board_target(subject.landmarks), spec, args.calib_views, rng
-        )
-        paths.update(render_calibration(args.out, renderer, spec, poses, force=args.force, progress=progress))
+    renderer, paths = render_session(args.out, subject.landmarks, jaw, scale=args.scale, seed=args.seed,
+                                     calib_views=args.calib_views, static=args.static, force=args.force,
+                                     progress=not args.quiet)
     if not args.quiet:
         print(f"{args.frames} frames x {len(renderer.cameras)} cameras -> {args.out}")
         for role, path in paths.items():

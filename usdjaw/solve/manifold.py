@@ -946,6 +946,9 @@ def choose_center_count(
     gen = np.random.default_rng(rng)
     held = np.zeros(len(p), dtype=bool)
     held[gen.permutation(len(p))[: max(1, round(holdout * len(p)))]] = True
+    # A short corpus cannot support the larger counts: they are not candidates, not failures.
+    _check_enough_points(int((~held).sum()), counts[0])
+    counts = [n for n in counts if MIN_POINTS_PER_CENTER * n <= (~held).sum()]
     scale = _default_rotation_scale(p, c) if rotation_scale is None else float(rotation_scale)
     test = _Corpus(p[held], theta[held], scale)
     errors = {}
