@@ -72,6 +72,7 @@ or a loaded machine, made a batch up to 10x slower. Eq. 1 is assembled from
 
 from __future__ import annotations
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -390,6 +391,7 @@ class _RigFrame:
         (7, +1, _SA, _CC, _ONE), (7, +1, _CA, _SB, _SC), (8, +1, _CA, _CB, _ONE),
     )  # fmt: skip
     _FACTORS = np.array([t[2:] for t in _TERMS]).T
+    _FACTOR_ROWS = tuple(t[2:] for t in _TERMS)
     _SIGNS = np.zeros((len(_TERMS), 9))
     _SIGNS[np.arange(len(_TERMS)), [t[0] for t in _TERMS]] = [t[1] for t in _TERMS]
 
@@ -405,6 +407,8 @@ class _RigFrame:
     def poses(self, theta: np.ndarray) -> np.ndarray:
         """(B, 6) -> (B, 4, 4)."""
         m = len(theta)
+        if m <= _FEW_POINTS:
+            return np.array([self._pose(row) for row in theta.tolist()]).reshape(m, 4, 4)
         trig = np.empty((m, 7))
         trig[:, 0] = 1.0
         np.cos(theta[:, :3], out=trig[:, 1:4])
@@ -416,6 +420,18 @@ class _RigFrame:
         out[:, 3] = (0.0, 0.0, 0.0, 1.0)
         out[:, :3, :3] = rot
         out[:, :3, 3] = self._origin + (rot @ u[:, :, None])[:, :, 0]
+        return out
+
+    def _pose(self, theta: list[float]) -> np.ndarray:
+        """:meth:`poses` of one parameter row in Python floats: a single query pays per numpy call."""
+        a, b, c = theta[:3]
+        trig = (1.0, math.cos(a), math.cos(b), math.cos(c), math.sin(a), math.sin(b), math.sin(c))
+        products = [trig[i] * trig[j] * trig[k] for i, j, k in self._FACTOR_ROWS]
+        rot = (np.array(products) @ self._products_to_rotation).reshape(3, 3)
+        out = np.empty((4, 4))
+        out[3] = (0.0, 0.0, 0.0, 1.0)
+        out[:3, :3] = rot
+        out[:3, 3] = self._origin + rot @ (np.array(theta[3:]) @ self._rc_t - self._origin)
         return out
 
 
