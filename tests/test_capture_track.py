@@ -201,6 +201,15 @@ def test_analytic_jacobians_match_finite_differences():
 
     num = np.stack([(world(pose + h * e) - world(pose - h * e)) / (2 * h) for e in np.eye(6)], axis=2)
     np.testing.assert_allclose(d_pose, num, atol=1e-6)
+    # The photometric cost's fused chain: image gradients pulled back onto the pose.
+    from usdjaw.capture.geometry import project_object
+
+    view = project_object(pose, pts, cam)
+    np.testing.assert_allclose(view.uv, project_points(world(pose), cam), atol=1e-9)
+    grad = np.random.default_rng(5).normal(size=(7, 2))
+    num = np.stack([np.einsum("nc,nc->n", grad, project_points(world(pose + h * e), cam)
+                              - project_points(world(pose - h * e), cam)) / (2 * h) for e in np.eye(6)], axis=1)
+    np.testing.assert_allclose(view.pull(grad), num, rtol=1e-5, atol=1e-5)
     # Per-point Huber: squared norms follow rho, and the Jacobian is exact (outliers included).
     A = rng.normal(size=(7, 2, 3))
     x = rng.normal(size=3)

@@ -26,6 +26,8 @@ __all__ = [
     "matrix_from_block",
     "project",
     "project_points",
+    "project_object",
+    "ObjectProjection",
     "object_point_jacobian",
     "robustify",
     "average_poses",
@@ -139,6 +141,56 @@ def project_points(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
     P[:, 0, 2] = -x * iz
     P[:, 1, 2] = -y * iz
     return uv, D @ P @ R
+
+
+class ObjectProjection:
+    """Image points of an object's points at a pose, and the pull-back of image gradients onto the pose.
+
+    What the photometric cost needs: ``g @ d uv / d pose`` for one image
+    gradient ``g`` per point, without the (N, 2, 3) and (N, 3, 6) Jacobian
+    tensors (the chain is contracted from the image side, point by point).
+    """
+
+    def __init__(self, pose: np.ndarray, local: np.ndarray, cam: np.ndarray) -> None:
+        rot, self._d_rot = cv2.Rodrigues(np.asarray(pose[:3], np.float64))
+        self._local = local
+        self._r_cam = cv2.Rodrigues(cam[:3])[0]
+        # World to camera in one step: x_cam = (R_cam R) local + (R_cam t + t_cam).
+        xc = local @ (self._r_cam @ rot).T + (self._r_cam @ pose[3:6] + cam[3:6])
+        self._iz = 1.0 / xc[:, 2]
+        x, y = xc[:, 0] * self._iz, xc[:, 1] * self._iz
+        k1, k2, p1, p2, k3 = cam[10:15]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        self.uv = np.stack([cam[6] * xd + cam[8], cam[7] * yd + cam[9]], 1)
+        d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        # d (u, v) / d (x, y), as in project_points.
+        self._duu = cam[6] * (radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x)
+        b = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
+        self._duv, self._dvu = cam[6] * b, cam[7] * b
+        self._dvv = cam[7] * (radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x)
+        self._x, self._y = x, y
+
+    def pull(self, gradient: np.ndarray) -> np.ndarray:
+        """``gradient @ d uv / d pose`` (N, 6) for image gradients (N, 2); pose = [rvec, t] as in pose_block."""
+        gu, gv = gradient[:, 0], gradient[:, 1]
+        gx = gu * self._duu + gv * self._dvu
+        gy = gu * self._duv + gv * self._dvv
+        iz = self._iz
+        h_cam = np.stack([gx * iz, gy * iz, -(gx * self._x + gy * self._y) * iz], 1)
+        h = h_cam @ self._r_cam  # d / d world point
+        out = np.empty((len(h), 6))
+        # cv2.Rodrigues' Jacobian: dR[k, 3a + b] = d R_ab / d r_k, so d/dr_k = sum_ab h_a dR_kab local_b.
+        out[:, :3] = (h[:, :, None] * self._local[:, None, :]).reshape(-1, 9) @ self._d_rot.T
+        out[:, 3:] = h
+        return out
+
+
+def project_object(pose: np.ndarray, local: np.ndarray, cam: np.ndarray) -> ObjectProjection:
+    """:class:`ObjectProjection` of points ``local`` (N, 3) of an object at ``pose`` through camera ``cam``."""
+    return ObjectProjection(pose, local, cam)
 
 
 def object_point_jacobian(pose: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

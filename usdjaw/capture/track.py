@@ -44,6 +44,7 @@ from usdjaw.capture.geometry import (
     object_point_jacobian,
     pose_block,
     pose_difference,
+    project_object,
     project_points,
     robustify,
 )
@@ -198,18 +199,15 @@ class _PhotoCost(pyceres.CostFunction):
         self.set_parameter_block_sizes([6])
 
     def _project_out(self, x: np.ndarray) -> np.ndarray:
+        """``(I - P_f) x`` per face group, for samples (N,) or Jacobian columns (N, k)."""
         out = x.copy()
         for idx, q in self.bases:
             out[idx] -= q @ (q.T @ x[idx])
         return out
 
     def samples(self, pose: np.ndarray, jacobian: bool):
-        world, d_pose = object_point_jacobian(pose, self.local)
-        if jacobian:
-            uv, d_pts = project_points(world, self.cam, jacobian=True)
-        else:
-            uv = project_points(world, self.cam)
-        uv = uv - self.offset
+        view = project_object(pose, self.local, self.cam)
+        uv = view.uv - self.offset
         inside = np.all((uv >= 1.0) & (uv <= self.limit), axis=1)
         m = uv.astype(np.float32).reshape(-1, 1, 2)
         s = cv2.remap(self.image, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
@@ -218,9 +216,7 @@ class _PhotoCost(pyceres.CostFunction):
             return s, None
         gx = cv2.remap(self.gx, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
         gy = cv2.remap(self.gy, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
-        g = np.stack([gx, gy], 1) * inside[:, None]
-        J = np.einsum("nc,ncp->np", g, d_pts @ d_pose)
-        return s, J
+        return s, view.pull(np.stack([gx, gy], 1) * inside[:, None])
 
     def residual(self, pose: np.ndarray) -> np.ndarray:
         return self._project_out(self.samples(pose, False)[0].astype(np.float64))
@@ -232,7 +228,7 @@ class _PhotoCost(pyceres.CostFunction):
         if not want:
             residuals[:] = robustify(r[:, None], None, self.k)[0].ravel()
             return True
-        J = np.stack([self._project_out(J[:, p].astype(np.float64)) for p in range(6)], 1)
+        J = self._project_out(J)
         e, Jr = robustify(r[:, None], J[:, None, :], self.k)
         residuals[:] = e.ravel()
         jacobians[0][:] = Jr.reshape(-1)
