@@ -235,7 +235,7 @@ class _PhotoCost(pyceres.CostFunction):
         return True
 
 
-def _solve(problem: pyceres.Problem, iterations: int, function_tolerance: float) -> None:
+def _solve(problem: pyceres.Problem, iterations: int, function_tolerance: float) -> pyceres.SolverSummary:
     options = pyceres.SolverOptions()
     options.linear_solver_type = pyceres.LinearSolverType.DENSE_QR
     options.max_num_iterations = iterations
@@ -245,6 +245,7 @@ def _solve(problem: pyceres.Problem, iterations: int, function_tolerance: float)
     options.num_threads = 1
     summary = pyceres.SolverSummary()
     pyceres.solve(options, problem, summary)
+    return summary
 
 
 class Tracker:
@@ -444,9 +445,10 @@ class Tracker:
         for c in costs:
             problem.add_residual_block(c, None, [x])
         # Image samples are float32: below ~1e-6 relative the cost is noise, not signal.
-        _solve(problem, 30, 1e-6)
+        summary = _solve(problem, 30, 1e-6)
         n = sum(c.num_residuals() for c in costs)
-        return x, float(np.sqrt(energy(x) / max(n, 1)))
+        # Ceres' cost is half the sum of the robustified squares, i.e. half the energy.
+        return x, float(np.sqrt(2.0 * summary.final_cost / max(n, 1)))
 
     def _prepare(self, images: dict[str, np.ndarray | None], found: dict) -> dict[int, tuple]:
         """Float crops and gradients of each view around its detected tags (the photometric step's images)."""
