@@ -46,7 +46,9 @@ def main() -> None:
     from scipy.interpolate import RBFInterpolator
 
     from usdjaw.capture.synthetic.subject import make_subject
+    from usdjaw.solve.empirical import EmpiricalJawRig
     from usdjaw.solve.empirical_fit import fit_empirical_rig
+    from usdjaw.solve.envelope import Envelope
     from usdjaw.solve.evaluation import error_stats
     from usdjaw.solve.frame import jaw_frame
     from usdjaw.solve.traditional import fit_traditional
@@ -65,10 +67,13 @@ def main() -> None:
     sliders = rng.random((args.queries, 3))
     chin_q = rig.chin_from_sliders(sliders)
     t_sliders, _ = timed(rig.pose_from_sliders, sliders)
-    # The first large chin batch also builds the envelope's inside/outside grid, once.
+    # Before the envelope's inside/outside grid exists every chin point takes the Newton inverse.
+    fresh = EmpiricalJawRig(rig.frame, rig.reference_point,
+                            Envelope(rig.envelope.posterior, rig.envelope.anterior, rig.envelope.middle), rig.manifold)
+    latency_unprepared = median_latency_us(fresh.pose_from_chin, chin_q[:200])
     t0 = time.perf_counter()
-    rig.pose_from_chin(chin_q)
-    t_chin_first = time.perf_counter() - t0
+    rig.prepare_direct_manipulation()
+    t_prepare = time.perf_counter() - t0
     t_chin, _ = timed(rig.pose_from_chin, chin_q)
 
     latency_us = {
@@ -99,9 +104,11 @@ def main() -> None:
     print(f"  full fit: {fit_seconds:.2f} s (target <= 15 s); {rig.stats.get('centers')} centres")
     print(f"  sliders -> pose: {args.queries / t_sliders:,.0f} poses/s (target >= 1,000,000)")
     print(f"  chin -> pose:    {args.queries / t_chin:,.0f} poses/s (incl. projection; target >= 1,000,000)")
-    print(f"                   first batch {t_chin_first:.2f} s (incl. building the envelope's inside/outside grid)")
+    print(f"                   after building the envelope's inside/outside grid once: {t_prepare:.2f} s "
+          "(rig.prepare_direct_manipulation(), or by itself after 200,000 queried points)")
     for name, us in latency_us.items():
         print(f"  single query ({name} -> pose): median {us:.1f} us (target <= 50 us)")
+    print(f"  single query (chin -> pose) before the grid exists: median {latency_unprepared:.1f} us")
     print("  held-out take, chin -> pose, weighted vertex error (mm):")
     print(f"    usdjaw empirical rig     mean {ours_err.mean_mm:.4f}  p95 {ours_err.p95_mm:.4f}  max {ours_err.max_mm:.4f}")
     print(f"    scipy RBFInterpolator    mean {peer_err.mean_mm:.4f}  p95 {peer_err.p95_mm:.4f}  max {peer_err.max_mm:.4f}")

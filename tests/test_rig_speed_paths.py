@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from conftest import cached_rig
 
+from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import _CONVERGED, Envelope, _in_cube
 
 
@@ -92,6 +93,9 @@ def test_the_grid_is_built_only_after_many_queries(rig):
     env = Envelope(rig.envelope.posterior, rig.envelope.anterior, rig.envelope.middle)
     env.project(rig.envelope.points(np.full((10, 3), 0.5)))
     assert "_voxels" not in env.__dict__
+    prepared = EmpiricalJawRig(rig.frame, rig.reference_point, env, rig.manifold)
+    prepared.prepare_direct_manipulation()
+    assert "_voxels" in env.__dict__
 
 
 def test_single_queries_equal_the_batch(rig, envelope):

@@ -81,6 +81,10 @@ class EmpiricalJawRig:
         projected, _ = self.envelope.project(check_points(chin, "chin").reshape(-1, 3))
         return np.clip(self.envelope.sliders(projected), 0.0, 1.0)
 
+    def prepare_direct_manipulation(self) -> None:
+        """Get single-point :meth:`pose_from_chin` calls fast now (see :meth:`Envelope.prepare_queries`)."""
+        self.envelope.prepare_queries()
+
     def _pose_at(self, chin: np.ndarray) -> np.ndarray:
         # Phi then Eq. 1, for chin points already inside the envelope.
         return self.manifold.poses(chin, self.frame)

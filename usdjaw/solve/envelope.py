@@ -782,6 +782,15 @@ class Envelope:
                 break
         return inside
 
+    def prepare_queries(self) -> None:
+        """Build the inside/outside grid now (a few seconds, ~30 MB) instead of after many queries.
+
+        For interactive direct manipulation, where every query is a single
+        chin point: with the grid, one :meth:`project` takes tens of
+        microseconds instead of a Newton inverse's ~0.7 ms.
+        """
+        self._voxels  # noqa: B018 (building the cached property is the point)
+
     # ------------------------------------------------------------------ inside / projection
     def contains(self, p: ArrayLike, tol_mm: float = 0.0) -> np.ndarray:
         """Whether chin positions lie in the envelope (or within ``tol_mm`` of it).
