@@ -15,12 +15,21 @@
    ``C(o) T_i C*^-1 J*_i`` is the same up to where the correction acts.
 3. ``{q_i, t_i}`` and ``o`` minimise (pyceres, quaternion manifold) ::
 
-       l0 |J_i p - p_i|^2 + l1 |T_i - I|^2 + l2 sum_neighbours |T_i^-1 T_j - I|^2
-       + l3 soft-L1(o - o_init) [+ l4 |J_k - J^_k|^2 at the measured poses k]
+       l0 mean |J_i p - p_i|^2 + l1 mean |T_i - I|^2 + l2 s mean |Laplacian_s T|^2
+       + l3 soft-L1(o - o_init) + l4 sum_k |J_k - J^_k|^2
 
-   the last term only for the full adaptation. Rotational terms are measured
-   at the jaw's size (``2 reach vec(q)``), as in the rig fit, so every term
-   is in mm.
+   Rotational terms are measured at the jaw's size (``2 reach vec(q)``, mm
+   at the chin), as in the rig fit. The sums over the lattice are means
+   (integrals over the cube), so the presets do not depend on its
+   resolution; the pose term is a sum over the few measured poses ``k``: the
+   neutral pose (the identity, by definition) in both modes, the measured
+   extremal poses in the full adaptation.
+   Smoothness is second order (the lattice Laplacian of the correction
+   field, scaled by ``s =`` :data:`BENDING_SCALE`) where the paper's Eq. 12
+   takes first differences: with point constraints in 3-D, first-difference
+   smoothness turns each measured pose into a spike one lattice cell wide
+   (resolution dependent, and lost by the regression); the Laplacian
+   interpolates them smoothly.
 4. The corrections are interpolated to a dense sample of the new envelope,
    and the RBF map is regressed again on the retargeted poses.
 """
@@ -292,22 +301,8 @@ def retarget_rig(
         motions, envelope.points(grid.points), *grid.edges(), measured, axes, p_new, origin_init, reach, weights, progress
     )
     frame = rigid_from_rotation_translation(axes, solved.origin)
-
-    # The volume, its border (the lattice's faces) and the poses themselves, which weigh more.
-    dense_s = np.concatenate(
-        [_dense_sliders(envelope, dense_samples, np.random.default_rng(seed)), grid.points,
-         np.repeat(known, POSE_SAMPLE_WEIGHT, axis=0)]
-    )
-    corrections = _corrections_at(grid.interpolate(np.concatenate([solved.rotvecs, solved.translations], axis=1), dense_s))
-    dense_theta = rig_params_from_matrix(
-        corrections @ matrix_from_rig_params(rig.manifold.params(rig.envelope.points(dense_s)), np.eye(4)), np.eye(4)
-    )
-    dense_poses = matrix_from_rig_params(dense_theta, frame)
-    dense_chin = transform_points(dense_poses, p_new)
     count = len(rig.manifold.centers) if n_centers is None else int(n_centers)
-    rng = np.random.default_rng(seed)
-    centers = uniform_centers(sample_envelope(envelope, 20000, rng), count, rng)
-    manifold = fit_manifold(dense_chin, dense_theta, frame, centers, rotation_scale=reach, progress=progress)
+    manifold = _regress(rig, envelope, grid, solved, known, frame, p_new, reach, dense_samples, count, seed, progress)
 
     new_rig = EmpiricalJawRig(
         frame=frame,
@@ -334,6 +329,25 @@ def retarget_rig(
         pose_sliders=sliders,
         pose_errors=_pose_errors(new_rig, poses, sliders, reach),
     )
+
+
+def _regress(rig, envelope, grid, solved, known, frame, p_new, reach, dense_samples, count, seed, progress):
+    """The new RBF map, regressed on retargeted poses at dense unit-cube samples.
+
+    The samples cover the volume, its border (the lattice's faces) and the
+    known poses themselves, which count :data:`POSE_SAMPLE_WEIGHT` times.
+    """
+    dense_s = np.concatenate(
+        [_dense_sliders(envelope, dense_samples, np.random.default_rng(seed)), grid.points,
+         np.repeat(known, POSE_SAMPLE_WEIGHT, axis=0)]
+    )
+    corrections = _corrections_at(grid.interpolate(np.concatenate([solved.rotvecs, solved.translations], axis=1), dense_s))
+    reference = matrix_from_rig_params(rig.manifold.params(rig.envelope.points(dense_s)), np.eye(4))
+    theta = rig_params_from_matrix(corrections @ reference, np.eye(4))
+    chin = transform_points(matrix_from_rig_params(theta, frame), p_new)
+    rng = np.random.default_rng(seed)
+    centers = uniform_centers(sample_envelope(envelope, 20000, rng), count, rng)
+    return fit_manifold(chin, theta, frame, centers, rotation_scale=reach, progress=progress)
 
 
 def _target_axes(rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: dict | None) -> tuple[np.ndarray, np.ndarray]:
