@@ -18,7 +18,11 @@ def test_demo_with_capture_in_process(tmp_path, capsys):
             "--capture-views", "24"]
     assert demo.main(argv) == 0
     stdout = capsys.readouterr().out
-    assert "[2/5] capture" in stdout and "validation        clean" in stdout
+    assert "[2/6] capture" in stdout and "validation        clean" in stdout
+    # The last stage retargets the rig to the other human from its five extremal poses.
+    retargeted = re.search(r"retargeted rig .* mean ([0-9.]+) mm", stdout)
+    assert retargeted and float(retargeted[1]) <= 0.3, stdout
+    assert (out / "retarget" / "human_b_rig.usda").is_file()
     rms = re.search(r"RMS max ([0-9.]+) px", stdout)
     assert rms and float(rms[1]) < 0.3, stdout
     tracked = re.search(r"tracked (\d+) of 5 frames", stdout)

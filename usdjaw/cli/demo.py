@@ -72,15 +72,18 @@ def run(args: argparse.Namespace) -> int:
     subject_dir, capture_dir = args.out / "subject", args.out / "capture"
     fit_dirs = {rig: args.out / f"fit_{rig}" for rig in TRADITIONAL_RIGS}
     report_dir, rig_path, anim_path = args.out / "report", args.out / "jaw_rig.usda", args.out / "take_anim.usda"
+    target_name = "human_b" if args.subject != "human_b" else "human_a"
+    target_dir, target_rig_path = args.out / "retarget" / target_name, args.out / "retarget" / f"{target_name}_rig.usda"
     outputs = [subject_dir / n for n in SUBJECT_FILES.values()]
     outputs += [p for d in fit_dirs.values() for p in fit_output_paths(d)]
-    outputs += [report_dir / n for n in REPORT_FILES] + [rig_path, anim_path]
+    outputs += [report_dir / n for n in REPORT_FILES] + [rig_path, anim_path, target_rig_path]
+    outputs += [target_dir / n for n in SUBJECT_FILES.values()]
     if args.capture:
         outputs += _capture_outputs(args, capture_dir)
     check_outputs(outputs, args.force)
 
     start = time.perf_counter()
-    stages = 5 if args.capture else 4
+    stages = 6 if args.capture else 5
     print(f"[1/{stages}] simulating {args.frames} frames of subject {args.subject!r} ...", flush=True)
     subject = make_subject(args.subject, args.frames, args.seed)
     paths = write_subject(subject, subject_dir, force=args.force)
@@ -94,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         corpus, capture_lines = _capture_stage(args, capture_dir, subject, corpus, vertices)
         provenance.update(corpus=corpus.source, capture=str(capture_dir / CAPTURE_FILES["corpus"]))
 
-    print(f"[{stages - 2}/{stages}] fitting the {', '.join(TRADITIONAL_RIGS)} rigs ...", flush=True)
+    print(f"[{stages - 3}/{stages}] fitting the {', '.join(TRADITIONAL_RIGS)} rigs ...", flush=True)
     rows = []
     for rig_name in TRADITIONAL_RIGS:
         t0 = time.perf_counter()
@@ -102,21 +105,25 @@ def run(args: argparse.Namespace) -> int:
         write_fit_outputs(fit_dirs[rig_name], result, provenance, force=args.force)
         rows.append((rig_name, result.stats, time.perf_counter() - t0))
 
-    print(f"[{stages - 1}/{stages}] fitting the empirical rig and evaluating every rig on the held-out take ...",
+    print(f"[{stages - 2}/{stages}] fitting the empirical rig and evaluating every rig on the held-out take ...",
           flush=True)
     t0 = time.perf_counter()
     rig = fit_empirical_rig(corpus.poses, subject.landmarks, progress=True)
     empirical_seconds = time.perf_counter() - t0
     details = write_report(report_dir, rig, corpus, take, subject.landmarks, vertices, force=args.force)
 
-    print(f"[{stages}/{stages}] writing the rig as a USD character and baking the take's chin track ...", flush=True)
+    print(f"[{stages - 1}/{stages}] writing the rig as a USD character and baking the take's chin track ...",
+          flush=True)
     write_rig_asset(rig_path, rig, subject.mandible, subject.skull, corpus_sha256=corpus.sha256,
                     source=provenance, force=args.force)
     chin = transform_points(take.poses, subject.landmarks["chin"])
     poses, _ = rig.pose_from_chin(chin)
     write_animation(anim_path, rig_path, take.times, poses, rig.frame,
                     controls=ControlCurves(take.times, chin, "chin"), force=args.force)
-    problems = [i for p in (rig_path, anim_path) for i in validate_file(p) if has_errors([i])]
+    print(f"[{stages}/{stages}] retargeting the rig to subject {target_name!r} from its five extremal poses ...",
+          flush=True)
+    retargeted = _retarget_stage(args, rig, rig_path, target_name, target_dir, target_rig_path)
+    problems = [i for p in (rig_path, anim_path, target_rig_path) for i in validate_file(p) if has_errors([i])]
 
     for line in capture_lines:
         print(line)
@@ -138,9 +145,35 @@ def run(args: argparse.Namespace) -> int:
     print(f"  report            {report_dir} ({', '.join(REPORT_FILES)})")
     print(f"  rig (USD)         {rig_path}   usdview: PXR_PLUGINPATH_NAME=$(usdjaw plugin-path)")
     print(f"  take animation    {anim_path}")
+    print(f"  retargeted rig    {target_rig_path} (subject files in {target_dir}); on {target_name}'s take: "
+          f"mean {retargeted.mean_mm:.4f} mm, p95 {retargeted.p95_mm:.4f} mm (full adaptation)")
     print(f"  validation        {'clean' if not problems else f'{len(problems)} error(s)'}")
     print(f"done in {time.perf_counter() - start:.1f} s")
     return 0 if not problems else 1
+
+
+def _retarget_stage(args, rig, rig_path, target_name, target_dir, target_rig_path):
+    """Adapt the rig to another preset from its five extremal poses; its error on that subject's own take."""
+    from usdjaw.author.rig_files import write_rig_asset
+    from usdjaw.io.target_poses import load_target_poses
+    from usdjaw.solve.evaluation import error_stats
+    from usdjaw.solve.retarget import retarget_rig
+
+    target = make_subject(target_name, 600, args.seed)
+    paths = write_subject(target, target_dir, force=args.force)
+    poses = load_target_poses(paths["extremal"])
+    result = retarget_rig(rig, poses.poses, landmarks=poses.landmarks, mode="full", progress=True)
+    write_rig_asset(target_rig_path, result.rig, target.mandible, target.skull, force=args.force,
+                    source={"retargeted_from": str(rig_path), "poses": poses.source, "poses_sha256": poses.sha256,
+                            "mode": "full", "preset": "human"},
+                    comment=f"usdjaw jaw rig retargeted from {rig_path.name} to {target_name}'s five extremal poses "
+                            "(full adaptation, human weights)")
+    lm = target.landmarks
+    take = target.take.poses
+    adapted, _ = result.rig.pose_from_chin(transform_points(take, lm["chin"]))
+    weights = vertex_weights(target.mandible.vertices, jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"]),
+                             lm["chin"])
+    return error_stats(weighted_vertex_error(adapted, take, target.mandible.vertices, weights))
 
 
 def _capture_outputs(args: argparse.Namespace, capture_dir: Path) -> list[Path]:
