@@ -3,10 +3,16 @@
 Renders ``--frames`` frames of the synthetic subject (frame 0 neutral), then
 
 * bare ``cv2.aruco.ArucoDetector.detectMarkers`` (default parameters) on the 8 images of each frame;
-* the tracker in one process, per frame split into detection (with sub-pixel
-  corners), pose solve (multi-view corner least squares) and photometric
-  refinement (Eq. 4), from its own timers;
-* the whole pipeline (image reading included) over a ``--workers`` process pool, wall clock per frame;
+* reading the 8 PNGs of a frame (decoding), on its own;
+* the tracker in one process on the decoded images, per frame split into
+  detection (with sub-pixel corners), pose solve (multi-view corner least
+  squares) and photometric refinement (Eq. 4), from its own timers, with tags
+  searched in regions predicted from the previous frame (the default) and, for
+  comparison, in the whole images (``TrackOptions(roi=False)``); how many views
+  each way was used, and how far apart the two runs' cube poses are;
+* the whole pipeline (image reading included) in one process and over a
+  ``--workers`` process pool, wall clock per frame, and the one-process figure
+  less the separately measured PNG reading time (labelled as such);
 * cube pose and jaw vertex errors against the ground truth.
 
 With ``--calibration`` it also renders ``--views`` ChArUco views and reports
@@ -43,7 +49,7 @@ def main() -> None:
         render_sequence,
     )
     from usdjaw.capture.synthetic.subject import make_subject
-    from usdjaw.capture.track import Tracker, track
+    from usdjaw.capture.track import Tracker, TrackOptions, track
     from usdjaw.solve.frame import jaw_frame
     from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
 
@@ -67,7 +73,9 @@ def main() -> None:
         print(f"rendered {args.frames} frames x 8 cameras of {cam.width}x{cam.height} "
               f"in {time.perf_counter() - t:.1f} s")
         index = scan_images(paths["images"])
+        t = time.perf_counter()
         frames = [{c.name: read_grey(index[c.name][f])[0] for c in renderer.cameras} for f in range(args.frames)]
+        t_read = (time.perf_counter() - t) / args.frames
 
         bare = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
         t = time.perf_counter()
@@ -76,13 +84,25 @@ def main() -> None:
                 bare.detectMarkers(img)
         t_bare = (time.perf_counter() - t) / args.frames
 
-        tracker = Tracker(renderer.cameras, renderer.layout)
-        parts = {"detect": 0.0, "pose": 0.0, "photometric": 0.0}
-        t = time.perf_counter()
-        for f, imgs in enumerate(frames):
-            for k, v in tracker.track_frame(f, imgs).seconds.items():
-                parts[k] += v
-        t_one = (time.perf_counter() - t) / args.frames
+        def run(options):
+            tracker = Tracker(renderer.cameras, renderer.layout, options)
+            parts = {"detect": 0.0, "pose": 0.0, "photometric": 0.0}
+            out = []
+            t = time.perf_counter()
+            for f, imgs in enumerate(frames):
+                out.append(tracker.track_frame(f, imgs))
+                for k, v in out[-1].seconds.items():
+                    parts[k] += v
+            total = (time.perf_counter() - t) / args.frames
+            return {k: v / args.frames for k, v in parts.items()}, total, tracker.detect_counts, out
+
+        parts, t_one, counts, roi_results = run(TrackOptions())
+        parts_full, t_full, _, full_results = run(TrackOptions(roi=False))
+        gap = [pose_difference(a.cubes[n].pose, b.cubes[n].pose)
+               for a, b in zip(roi_results, full_results) for n in a.cubes
+               if a.cubes[n].pose is not None and b.cubes[n].pose is not None]
+        unpaired = sum((a.cubes[n].pose is None) != (b.cubes[n].pose is None)
+                       for a, b in zip(roi_results, full_results) for n in a.cubes)
 
         t = time.perf_counter()
         track(paths["images"], renderer.cameras, renderer.layout, 0, workers=1)
@@ -92,15 +112,34 @@ def main() -> None:
         t_pool = (time.perf_counter() - t) / args.frames
 
         print("\nper frame (8 images), seconds:")
-        print(f"  bare detectMarkers (default parameters)  {t_bare:7.3f}")
-        print(f"  tracker, 1 process: detection            {parts['detect'] / args.frames:7.3f}")
-        print(f"                      pose solve           {parts['pose'] / args.frames:7.3f}")
-        print(f"                      photometric          {parts['photometric'] / args.frames:7.3f}")
-        print(f"                      total                {t_one:7.3f}  ({t_one / t_bare:.1f}x bare)")
-        print(f"  track(), 1 process, wall clock           {t_serial:7.3f}  ({t_serial / t_bare:.1f}x bare; "
+        print(f"  reading the 8 PNGs (decoding only)        {t_read:7.3f}")
+        print(f"  bare detectMarkers (default parameters)   {t_bare:7.3f}  (1.0x, the reference)")
+        for label, p, tot in (("tracker, 1 process, decoded images", parts, t_one),
+                              ("same, whole-image detection (roi=False)", parts_full, t_full)):
+            print(f"  {label}:")
+            print(f"      detection                             {p['detect']:7.3f}  ({p['detect'] / t_bare:.2f}x bare)")
+            print(f"      pose solve                            {p['pose']:7.3f}  ({p['pose'] / t_bare:.2f}x bare)")
+            print(f"      photometric                           {p['photometric']:7.3f}  "
+                  f"({p['photometric'] / t_bare:.2f}x bare)")
+            print(f"      total                                 {tot:7.3f}  ({tot / t_bare:.2f}x bare)")
+        views = sum(counts.values())
+        print(f"  views detected in predicted regions {counts['roi']}/{views}, whole image after the regions "
+              f"missed or might have cut a tag {counts['fallback']}/{views}, whole image with no prediction "
+              f"(first frame, after a lost cube) {counts['full']}/{views}")
+        if gap:
+            dt, dr = np.array(gap).T
+            print(f"  regions vs whole images: cube poses differ by at most {dt.max():.2e} mm / {dr.max():.2e} deg"
+                  f"{'' if not unpaired else f'; {unpaired} cube-frames seen by only one of them'}")
+        print(f"  track(), 1 process, wall clock            {t_serial:7.3f}  ({t_serial / t_bare:.2f}x bare; "
               "includes reading PNGs)")
-        print(f"  track(), {args.workers} workers, wall clock          {t_pool:7.3f}  ({t_pool / t_bare:.1f}x bare; "
+        print(f"    less the PNG reading measured above     {t_serial - t_read:7.3f}  "
+              f"({(t_serial - t_read) / t_bare:.2f}x bare; excludes decoding)")
+        print(f"  track(), {args.workers} workers, wall clock           {t_pool:7.3f}  ({t_pool / t_bare:.2f}x bare; "
               "includes reading PNGs and process start-up)")
+        print(f"  issue 6 target: tracking <= 1.5x bare -> tracker total {t_one / t_bare:.2f}x "
+              f"({'met' if t_one <= 1.5 * t_bare else 'not met'}); "
+              f"{args.workers}-worker wall clock {t_pool:.3f} s per frame "
+              f"({'met' if t_pool <= 0.5 else 'not met'} <= 0.5 s)")
 
         truth = np.load(paths["truth"])
         print("\ncube pose error, mean / max over frames:")

@@ -10,9 +10,10 @@ import pytest
 
 import capture_fixtures as cf
 from usdjaw.capture.geometry import pose_difference
+from usdjaw.capture.images import read_grey, scan_images
 from usdjaw.capture.render import image_path, render_sequence
 from usdjaw.capture.rig_layout import load_cameras, load_cubes
-from usdjaw.capture.track import TrackOptions, assemble, track
+from usdjaw.capture.track import Tracker, TrackOptions, assemble, track
 from usdjaw.cli.capture import main
 from usdjaw.errors import CaptureError
 from usdjaw.io.corpus import load_corpus
@@ -178,6 +179,88 @@ def test_motion_blur_is_tracked_or_reported(moving, tmp_path):
             assert pose_difference(obs.pose, truth["cube_poses"][3, k])[0] < 0.2
     assert 2 in res.frames
     assert 3 in res.frames or "jaw not seen" in res.left_out[3]
+
+
+def _frames(paths, cams):
+    index = scan_images(paths["images"])
+    return [{c.name: read_grey(index[c.name][f])[0] for c in cams} for f in range(cf.FRAMES)]
+
+
+def _run(tracker, frames):
+    return [tracker.track_frame(f, imgs) for f, imgs in enumerate(frames)]
+
+
+def _assert_same_poses(a, b):
+    for ra, rb in zip(a, b):
+        assert ra.cubes.keys() == rb.cubes.keys()
+        for name, oa in ra.cubes.items():
+            ob = rb.cubes[name]
+            assert (oa.pose is None) == (ob.pose is None), (ra.frame, name)
+            if oa.pose is not None:
+                dt, dr = pose_difference(oa.pose, ob.pose)
+                # (the angle comes from an arccos: ~1e-6 deg is its resolution near zero)
+                assert dt <= 1e-6 and dr <= 1e-4, (ra.frame, name, dt, dr)
+
+
+def test_roi_detection_gives_the_full_detection_poses(moving):
+    """Tags searched only around the previous poses: the same corners, hence the same poses."""
+    paths, cams, layout, _ = moving
+    frames = _frames(paths, cams)
+    roi = Tracker(cams, layout)
+    full = Tracker(cams, layout, TrackOptions(roi=False))
+    a, b = _run(roi, frames), _run(full, frames)
+    _assert_same_poses(a, b)
+    # Frame 0 is detected in full, the rest mostly in the regions; the full tracker never uses them.
+    assert roi.detect_counts["full"] == len(cams) and roi.detect_counts["roi"] >= len(cams) * (cf.FRAMES - 1) // 2
+    assert full.detect_counts == {"full": len(cams) * cf.FRAMES, "roi": 0, "fallback": 0}
+    # The corners themselves are bit-identical to the detector's own sub-pixel refinement.
+    full.reset()
+    roi.reset()
+    for imgs in frames[:2]:
+        fa, fb = roi.detect(imgs), full.detect(imgs)
+        assert fa.keys() == fb.keys()
+        for k in fa:
+            assert [(o[0], o[1]) for o in fa[k]] == [(o[0], o[1]) for o in fb[k]]
+            np.testing.assert_array_equal(np.stack([o[2] for o in fa[k]]), np.stack([o[2] for o in fb[k]]))
+    assert roi.detect_counts["roi"] > 0
+    # After reset (a new chunk) the first frame is detected in full again.
+    before = dict(roi.detect_counts)
+    roi.reset()
+    roi.detect(frames[3])
+    assert roi.detect_counts["full"] == before["full"] + len(cams)
+
+
+def test_roi_detection_falls_back_when_a_cube_jumps(moving):
+    """Jaw cubes jumping far out of their regions, and a cube lost then found: full detection steps in."""
+    paths, cams, layout, truth = moving
+    frames = _frames(paths, cams)[:3]
+    r = cf.renderer()
+    # Frame 3: the jaw cubes 25 mm down from frame 2 (several cube sizes in the images), out of their regions.
+    jumped = truth["cube_poses"][2].copy()
+    jumped[2:, 1, 3] -= 25.0
+    frames.append(r.render_cubes(jumped, 3))
+    # Frame 4: one skull cube gone; frame 5: back where it was (the frame after a loss is detected in full).
+    gone = truth["cube_poses"][2].copy()
+    gone[1, :3, 3] += 500.0
+    frames.append(r.render_cubes(gone, 4))
+    frames.append(r.render_cubes(truth["cube_poses"][2], 5))
+    roi = Tracker(cams, layout)
+    full = Tracker(cams, layout, TrackOptions(roi=False))
+    a, b = _run(roi, frames), _run(full, frames)
+    _assert_same_poses(a, b)
+    assert roi.detect_counts["fallback"] >= 1
+    for k, cube in enumerate(layout.cubes):
+        assert pose_difference(a[3].cubes[cube.name].pose, jumped[k])[0] < 0.03, cube.name
+        assert pose_difference(a[5].cubes[cube.name].pose, truth["cube_poses"][2, k])[0] < 0.03, cube.name
+    assert a[4].cubes["skull_right"].pose is None
+    # Most views of frame 3 fell back to the whole image (those where the jump stayed inside the regions need not).
+    counts = []
+    t = Tracker(cams, layout)
+    for f, imgs in enumerate(frames[:4]):
+        t.track_frame(f, imgs)
+        counts.append(dict(t.detect_counts))
+    assert counts[3]["fallback"] - counts[2]["fallback"] >= 4
+    assert counts[3]["roi"] + counts[3]["fallback"] - counts[2]["roi"] - counts[2]["fallback"] == len(cams)
 
 
 def test_analytic_jacobians_match_finite_differences():

@@ -2,7 +2,10 @@
 
 Per frame and cube:
 
-1. ArUco tags in every view (``cv2.aruco.ArucoDetector``, sub-pixel corners).
+1. ArUco tags in every view (``cv2.aruco.ArucoDetector``, sub-pixel corners);
+   after the first frame only in regions around the cubes' previous poses,
+   with the whole image searched again in a view whenever the regions may
+   have missed a tag (``Tracker.detect``).
 2. An initial pose from single-view PnP candidates, then one least-squares pose
    over all of the cube's tag corners in all views (Ceres, per-corner Huber
    loss, analytic Jacobians); tags that still disagree are dropped and the pose
@@ -88,6 +91,18 @@ class TrackOptions:
     max_refine_mm, max_refine_deg : float
         A photometric result farther than this from the corner pose is
         rejected (the corner pose is kept and the frame's log says so).
+    roi : bool
+        Detect tags only in regions of interest predicted from the previous
+        frame's cube poses (see ``Tracker.detect``). The corners of a tag
+        found are full-image detection's, bit for bit; a view falls back to
+        full-image detection whenever the regions may have missed a tag. (A
+        tag seen at a very grazing angle, a sliver a few pixels wide, can
+        still be decoded in one and not the other: the detector's bit
+        sampling depends on absolute pixel coordinates.)
+    roi_pad : float
+        Padding of a cube's predicted image box on every side, in units of
+        the box's larger side: room for motion between frames before a view
+        falls back to full-image detection.
     """
 
     huber_px: float = 1.0
@@ -101,6 +116,8 @@ class TrackOptions:
     min_views: int = 2
     max_refine_mm: float = 0.5
     max_refine_deg: float = 1.0
+    roi: bool = True
+    roi_pad: float = 1.5
 
 
 @dataclass
@@ -235,6 +252,14 @@ class _PhotoCost(pyceres.CostFunction):
         return True
 
 
+#: A tag seen in the previous frame facing a camera at least this much (cosine of the viewing angle) is
+#: expected in that camera's regions of interest; when it is missing the view is detected again in full.
+_EXPECT_COS = 0.5
+#: Room between a tag and the edge of its detection region, pixels, beyond the adaptive threshold's
+#: largest window (23 px by default) and the corner refinement window.
+_ROI_EDGE_PX = 16.0
+
+
 def _solve(problem: pyceres.Problem, iterations: int, function_tolerance: float) -> pyceres.SolverSummary:
     options = pyceres.SolverOptions()
     options.linear_solver_type = pyceres.LinearSolverType.DENSE_QR
@@ -269,6 +294,15 @@ class Tracker:
         params.cornerRefinementMaxIterations = 50
         params.cornerRefinementMinAccuracy = 0.005
         self.detector = cv2.aruco.ArucoDetector(dictionary, params)
+        # The region-of-interest pass finds the tags without refinement and refines them on the whole
+        # image exactly as the detector does, so its corners equal full-image detection's.
+        raw = cv2.aruco.DetectorParameters()
+        raw.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+        self._raw_detector = cv2.aruco.ArucoDetector(dictionary, raw)
+        self._params = params
+        self._modules = 4.0 * (dictionary.markerSize + 2 * params.markerBorderBits)
+        h = 0.5 * layout.cube_size_mm
+        self._cube_box = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)])
         self.tag_index = layout.tag_index()
         self.tag_corners = {}
         self.samples = {}
@@ -279,27 +313,178 @@ class Tracker:
                 self.samples[tag] = _face_samples(layout, face, tag, self.options.sample_mm)
                 self.textures[tag] = {p: face_texture(layout, tag, p) for p in TEXTURE_PPM}
         self._previous: dict[str, np.ndarray] = {}
+        # Tags each camera saw in the previous frame (None: no previous frame).
+        self._seen: dict[int, set[int]] | None = None
+        #: Views detected on the whole image ("full": no prediction), in predicted regions ("roi"), or
+        #: on the whole image after the regions missed or may have cut off a tag ("fallback").
+        self.detect_counts = {"full": 0, "roi": 0, "fallback": 0}
 
     def reset(self) -> None:
         """Forget the previous frame (before a frame that does not follow the last one tracked)."""
         self._previous.clear()
+        self._seen = None
 
     # -- detection -------------------------------------------------------------
     def detect(self, images: dict[str, np.ndarray | None]) -> dict[int, list[tuple[int, np.ndarray]]]:
-        """Tag corners per cube: cube index -> [(camera index, tag id, corners (4, 2))]."""
+        """Tag corners per cube: cube index -> [(camera index, tag id, corners (4, 2))], sorted by camera and tag.
+
+        When every cube was tracked in the previous frame (and ``TrackOptions.roi``),
+        each view is searched only around the cubes' previous poses, and
+        falls back to the whole image when the regions may have missed a tag
+        (``_detect_roi``). The first frame, the frame after ``reset`` and any
+        frame after a cube was lost use the whole images; so does every view
+        with ``roi=False``. ``detect_counts`` tallies the three cases.
+        """
+        predict = (self.options.roi and self._seen is not None
+                   and all(c.name in self._previous for c in self.layout.cubes))
         found: dict[int, list] = {}
+        seen: dict[int, set[int]] = {}
         for ci, cam in enumerate(self.cameras):
             img = images.get(cam.name)
             if img is None:
                 continue
-            corners, ids, _ = self.detector.detectMarkers(img)
+            tags = self._detect_roi(ci, img) if predict else None
+            if tags is None:
+                self.detect_counts["fallback" if predict else "full"] += 1
+                tags = self._detect_full(img)
+            else:
+                self.detect_counts["roi"] += 1
+            seen[ci] = {t for t, _ in tags}
+            for tag, c in tags:
+                cube, _ = self.tag_index[tag]
+                found.setdefault(cube, []).append((ci, tag, c.astype(np.float64)))
+        self._seen = seen
+        for obs in found.values():  # the same order however the tags were found
+            obs.sort(key=lambda o: (o[0], o[1], o[2][0, 0], o[2][0, 1]))
+        return found
+
+    def _detect_full(self, img: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        corners, ids, _ = self.detector.detectMarkers(img)
+        if ids is None:
+            return []
+        return [(int(t), c.reshape(4, 2)) for c, t in zip(corners, ids.ravel()) if int(t) in self.tag_index]
+
+    def _predicted_boxes(self, ci: int, shape: tuple[int, int]) -> tuple[dict[int, np.ndarray], list[np.ndarray]]:
+        """Where the cubes should be in camera ``ci``, from their previous poses.
+
+        Returns
+        -------
+        cubes : dict of cube index -> ndarray [x0, y0, x1, y1]
+            The image box of each cube in front of the camera (unpadded, unclipped).
+        regions : list of ndarray [x0, y0, x1, y1]
+            The boxes padded by ``TrackOptions.roi_pad``, clipped to the image, overlapping ones merged.
+        """
+        cam = self.cameras[ci]
+        h, w = shape
+        cubes, regions = {}, []
+        for k, cube in enumerate(self.layout.cubes):
+            T = matrix_from_block(self._previous[cube.name])
+            world = self._cube_box @ T[:3, :3].T + T[:3, 3]
+            if np.any(world @ cam.R[2] + cam.t[2] <= 1.0):
+                continue  # (partly) behind the camera
+            uv = project_points(world, self.blocks[ci])
+            box = np.r_[uv.min(0), uv.max(0)]
+            cubes[k] = box
+            pad = self.options.roi_pad * float((box[2:] - box[:2]).max())
+            region = np.clip(np.r_[np.floor(box[:2] - pad), np.ceil(box[2:] + pad)], 0, [w, h, w, h])
+            if region[2] - region[0] >= 8 and region[3] - region[1] >= 8:
+                regions.append(region)
+        merged = True
+        while merged:
+            merged = False
+            for i in range(len(regions)):
+                for j in range(i + 1, len(regions)):
+                    a, b = regions[i], regions[j]
+                    if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                        regions[i] = np.r_[np.minimum(a[:2], b[:2]), np.maximum(a[2:], b[2:])]
+                        del regions[j]
+                        merged = True
+                        break
+                if merged:
+                    break
+        return cubes, regions
+
+    def _detect_roi(self, ci: int, img: np.ndarray) -> list[tuple[int, np.ndarray]] | None:
+        """Tags of view ``ci`` from its predicted regions, or None when the view needs full-image detection.
+
+        Inside a region the tags and corners are those of full-image detection
+        (the detector's thresholds are local; the corners are refined on the
+        whole image). A tag can only be missed when it lies outside the
+        regions or near their edges, so the view falls back to the whole image
+        when
+
+        * a cube's box, moved by how far its found tags moved from their
+          predicted places (plus a slack for rotation and for the detector's
+          thresholding window), reaches out of its region (edges of the image
+          excepted), or
+        * no tag is found of a cube that had a tag facing the camera clearly
+          (``_EXPECT_COS``) in the previous frame: it may have jumped out.
+
+        A tag missing from a cube whose other tags were found (occluded, or
+        at a grazing angle) needs no fallback: the check above already puts
+        the whole cube inside its region.
+        """
+        h, w = img.shape[:2]
+        cubes, regions = self._predicted_boxes(ci, (h, w))
+        out, where = [], {}
+        for r, (x0, y0, x1, y1) in enumerate(b.astype(int) for b in regions):
+            corners, ids, _ = self._raw_detector.detectMarkers(img[y0:y1, x0:x1])
             if ids is None:
                 continue
-            for c, tag in zip(corners, ids.ravel()):
-                if int(tag) in self.tag_index:
-                    cube, _ = self.tag_index[int(tag)]
-                    found.setdefault(cube, []).append((ci, int(tag), c.reshape(4, 2).astype(np.float64)))
-        return found
+            offset = np.array([x0, y0], np.float32)
+            for c, t in zip(corners, ids.ravel()):
+                if int(t) in self.tag_index:
+                    out.append((int(t), self._refine_corners(img, c.reshape(4, 2) + offset)))
+                    where[len(out) - 1] = r
+        by_cube: dict[int, list[int]] = {}
+        for n, (t, _) in enumerate(out):
+            by_cube.setdefault(self.tag_index[t][0], []).append(n)
+        for k, items in by_cube.items():
+            if k not in cubes or len({where[n] for n in items}) > 1:
+                return None  # found where no box was predicted, or split over regions
+            T = matrix_from_block(self._previous[self.layout.cubes[k].name])
+            found = np.concatenate([out[n][1] for n in items])
+            local = np.concatenate([self.tag_corners[out[n][0]] for n in items])
+            moved = found - project_points(local @ T[:3, :3].T + T[:3, 3], self.blocks[ci])
+            box = cubes[k]
+            slack = 0.25 * float((box[2:] - box[:2]).max()) + _ROI_EDGE_PX
+            lo, hi = box[:2] + moved.min(0) - slack, box[2:] + moved.max(0) + slack
+            x0, y0, x1, y1 = regions[where[items[0]]]
+            if ((x0 > 0 and lo[0] < x0) or (y0 > 0 and lo[1] < y0)
+                    or (x1 < w and hi[0] > x1) or (y1 < h and hi[1] > y1)):
+                return None  # the cube may reach out of its region
+        if any(self.tag_index[t][0] not in by_cube for t in self._expected(ci)):
+            return None  # a cube seen clearly in the previous frame has no tag here: it may have jumped out
+        return out
+
+    def _expected(self, ci: int) -> set[int]:
+        """Tags camera ``ci`` saw in the previous frame that face it clearly at their cube's previous pose.
+
+        Tags seen at grazing angles come and go from frame to frame without any motion; missing one
+        does not mean the regions were wrong.
+        """
+        out = set()
+        centre = self.cameras[ci].centre
+        for tag in self._seen.get(ci, ()):
+            T = matrix_from_block(self._previous[self.layout.cubes[self.tag_index[tag][0]].name])
+            local, _, normal = self.samples[tag]
+            view = centre - (T[:3, :3] @ local.mean(0) + T[:3, 3])
+            if (T[:3, :3] @ normal) @ view >= _EXPECT_COS * np.linalg.norm(view):
+                out.add(tag)
+        return out
+
+    def _refine_corners(self, img: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Sub-pixel corners exactly as ``ArucoDetector`` refines them (``CORNER_REFINE_SUBPIX``, not Aruco3)."""
+        p = self._params
+        perimeter = np.float32(0.0)
+        for e in q - np.roll(q, -1, axis=0):  # OpenCV's float32 sum, in its order
+            perimeter = np.float32(perimeter + np.sqrt(np.float32(e @ e)))
+        module = np.float32(perimeter / np.float32(self._modules))
+        win = min(p.cornerRefinementWinSize, max(1, int(np.rint(p.relativeCornerRefinmentWinSize * module))))
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, p.cornerRefinementMaxIterations,
+                    p.cornerRefinementMinAccuracy)
+        return cv2.cornerSubPix(img, q.astype(np.float32).reshape(-1, 1, 2), (win, win), (-1, -1),
+                                criteria).reshape(4, 2)
 
     # -- corner pose -----------------------------------------------------------
     def _initial_pose(self, obs: list[tuple[int, int, np.ndarray]]) -> np.ndarray:
