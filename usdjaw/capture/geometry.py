@@ -120,6 +120,24 @@ def project_points(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
     xc = points @ R.T + cam[3:6]
     iz = 1.0 / xc[:, 2]
     x, y = xc[:, 0] * iz, xc[:, 1] * iz
+    uv, (duu, duv, dvu, dvv) = _distort(x, y, cam, jacobian)
+    if not jacobian:
+        return uv
+    D = np.empty((len(x), 2, 2))
+    D[:, 0, 0], D[:, 0, 1], D[:, 1, 0], D[:, 1, 1] = duu, duv, dvu, dvv
+    # d (x, y) / d x_cam, then d x_cam / d x_world = R.
+    P = np.zeros((len(x), 2, 3))
+    P[:, 0, 0] = P[:, 1, 1] = iz
+    P[:, 0, 2] = -x * iz
+    P[:, 1, 2] = -y * iz
+    return uv, D @ P @ R
+
+
+def _distort(x: np.ndarray, y: np.ndarray, cam: np.ndarray, jacobian: bool):
+    """Pixels (N, 2) of normalised image points (pinhole, k1, k2, p1, p2, k3), and ``d (u, v) / d (x, y)``.
+
+    The derivative comes as its four entries ``(du/dx, du/dy, dv/dx, dv/dy)``, each (N,), or Nones.
+    """
     k1, k2, p1, p2, k3 = cam[10:15]
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -127,20 +145,15 @@ def project_points(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
     yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
     uv = np.stack([cam[6] * xd + cam[8], cam[7] * yd + cam[9]], 1)
     if not jacobian:
-        return uv
+        return uv, (None,) * 4
     d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-    # d (xd, yd) / d (x, y)
-    a = radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x
     b = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
-    d = radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x
-    D = np.empty((len(x), 2, 2))
-    D[:, 0, 0], D[:, 0, 1], D[:, 1, 0], D[:, 1, 1] = cam[6] * a, cam[6] * b, cam[7] * b, cam[7] * d
-    # d (x, y) / d x_cam, then d x_cam / d x_world = R.
-    P = np.zeros((len(x), 2, 3))
-    P[:, 0, 0] = P[:, 1, 1] = iz
-    P[:, 0, 2] = -x * iz
-    P[:, 1, 2] = -y * iz
-    return uv, D @ P @ R
+    return uv, (
+        cam[6] * (radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x),
+        cam[6] * b,
+        cam[7] * b,
+        cam[7] * (radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x),
+    )
 
 
 class ObjectProjection:
@@ -159,18 +172,7 @@ class ObjectProjection:
         xc = local @ (self._r_cam @ rot).T + (self._r_cam @ pose[3:6] + cam[3:6])
         self._iz = 1.0 / xc[:, 2]
         x, y = xc[:, 0] * self._iz, xc[:, 1] * self._iz
-        k1, k2, p1, p2, k3 = cam[10:15]
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        self.uv = np.stack([cam[6] * xd + cam[8], cam[7] * yd + cam[9]], 1)
-        d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        # d (u, v) / d (x, y), as in project_points.
-        self._duu = cam[6] * (radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x)
-        b = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
-        self._duv, self._dvu = cam[6] * b, cam[7] * b
-        self._dvv = cam[7] * (radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x)
+        self.uv, (self._duu, self._duv, self._dvu, self._dvv) = _distort(x, y, cam, True)
         self._x, self._y = x, y
 
     def pull(self, gradient: np.ndarray) -> np.ndarray:
