@@ -70,6 +70,11 @@ def test_in_process_reduced_standalone_rig(files, tmp_path):
     adapted = load_rig(out)
     assert adapted.stats["retarget_mode"] == "reduced"
     assert adapted.stats["retarget_weights"]["smooth"] == 20.0
+    # Deterministic: the same inputs give the same bytes (a layer diff shows only real changes).
+    again = tmp_path / "again.usda"
+    assert retarget_cmd.main([str(rig), "--poses", str(target / "extremal_poses.json"), "--mode", "reduced",
+                              "--lambda-smooth", "20", "-o", str(again), "--quiet"]) == 0
+    assert again.read_bytes() == out.read_bytes()
     # The existing output is kept without --force.
     before = out.read_bytes()
     assert retarget_cmd.main([str(rig), "--poses", str(target / "extremal_poses.json"), "-o", str(out), "--quiet"]) == 1
