@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyceres
+from scipy.spatial.transform import Rotation
 
 from usdjaw import __version__
 from usdjaw.errors import FitError
@@ -449,10 +450,10 @@ def _dense_sliders(envelope: Envelope, n: int, rng: np.random.Generator) -> np.n
 
 def _corrections_at(values: np.ndarray) -> np.ndarray:
     """Rigid corrections (N, 4, 4) from rows of rotation vector and translation (N, 6)."""
-    return rigid_from_rotation_translation(_rotation_from_rotvec(values[:, :3]), values[:, 3:])
+    return rigid_from_rotation_translation(Rotation.from_rotvec(values[:, :3]).as_matrix(), values[:, 3:])
 
 
-# ---------------------------------------------------------------------- quaternions (w, x, y, z)
+# ---------------------------------------------------------------------- quaternions (w, x, y, z; scipy wants x, y, z, w)
 def _rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q / np.linalg.norm(q)
     return np.array(
@@ -475,22 +476,6 @@ def _rotate_derivative(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _rotvec_from_quaternion(q: np.ndarray) -> np.ndarray:
-    q = q * np.sign(q[:, :1] + (q[:, :1] == 0))
-    vec = np.linalg.norm(q[:, 1:], axis=1)
-    angle = 2.0 * np.arctan2(vec, q[:, 0])
-    factor = np.where(vec > 1e-12, angle / np.maximum(vec, 1e-300), 2.0)
-    return q[:, 1:] * factor[:, None]
-
-
-def _rotation_from_rotvec(r: np.ndarray) -> np.ndarray:
-    angle = np.linalg.norm(r, axis=1)
-    half = 0.5 * angle
-    factor = np.where(angle > 1e-12, np.sin(half) / np.maximum(angle, 1e-300), 0.5)
-    q = np.concatenate([np.cos(half)[:, None], r * factor[:, None]], axis=1)
-    return np.stack([_rotation_from_quaternion(v) for v in q])
 
 
 # ---------------------------------------------------------------------- the solve
@@ -676,7 +661,7 @@ def _solve_corrections(motions, chin_goal, edges, spacing, measured, axes, p, or
     options.logging_type = pyceres.LoggingType.SILENT
     summary = run_solver(problem, options, "retargeting", progress)
     q = np.array(quats)
-    return _Corrections(_rotvec_from_quaternion(q), np.array(trans), origin, summary.BriefReport())
+    return _Corrections(Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_rotvec(), np.array(trans), origin, summary.BriefReport())
 
 
 def _pose_errors(rig: EmpiricalJawRig, poses: list[TargetPose], sliders: np.ndarray, reach: float) -> dict:
