@@ -145,11 +145,23 @@ def test_cli_track_with_workers(moving, tracked, tmp_path, capsys):
     assert main(argv) == 0
     assert f"{cf.FRAMES} of {cf.FRAMES} frames tracked" in capsys.readouterr().out
     corpus = load_corpus(out)
-    # Chunks in two processes give the same poses as one process (up to the solver's tolerance).
-    np.testing.assert_allclose(corpus.poses, tracked.jaw, atol=1e-6)
+    # Two processes give the same poses as one: the chunks do not depend on the worker count.
+    np.testing.assert_allclose(corpus.poses, tracked.jaw, atol=1e-9)
     log = (tmp_path / "corpus_quality.csv").read_text().splitlines()
     assert log[0].startswith("frame,status,reason,skull_left_tags")
     assert len(log) == cf.FRAMES + 1 and all(",ok," in line for line in log[1:])
+
+
+def test_results_do_not_depend_on_the_worker_count(moving, tracked):
+    paths, cams, layout, _ = moving
+    short = TrackOptions(chunk_frames=2)
+    one = track(paths["images"], cams, layout, 0, options=short, workers=1)
+    two = track(paths["images"], cams, layout, 0, options=short, workers=2)
+    np.testing.assert_array_equal(two.jaw, one.jaw)
+    # Another chunking starts some frames afresh: the same poses up to the photometric solve's noise floor.
+    assert cf.jaw_vertex_error(one.jaw, tracked.jaw).max() < 0.005
+    with pytest.raises(CaptureError, match="chunk_frames"):
+        track(paths["images"], cams, layout, 0, options=TrackOptions(chunk_frames=0))
 
 
 def test_motion_blur_is_tracked_or_reported(moving, tmp_path):

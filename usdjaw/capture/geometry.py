@@ -1,9 +1,11 @@
 """Projection with analytic Jacobians, per-point robust residuals, and pose helpers.
 
 The Ceres problems of calibration and tracking use one Python cost function
-per (camera, object) observation that evaluates all of its points in one
-vectorized call: pyceres calls a Python cost function once per residual block
-with the GIL held, so per-point blocks would cost a Python call per corner.
+per observed object (calibration: per camera and board; tracking: per cube,
+over all cameras, see :class:`ViewPoints`) that evaluates all of its points in
+one vectorized call: pyceres calls a Python cost function once per residual
+block with the GIL held, so per-point blocks would cost a Python call per
+corner, and per-camera blocks a call per view.
 The price is that a Ceres loss function would act on the whole block; the
 robust loss is therefore applied per point inside the block
 (:func:`robustify`), with its exact Jacobian.
@@ -28,6 +30,7 @@ __all__ = [
     "project_points",
     "project_object",
     "ObjectProjection",
+    "ViewPoints",
     "object_point_jacobian",
     "robustify",
     "average_poses",
@@ -120,7 +123,7 @@ def project_points(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
     xc = points @ R.T + cam[3:6]
     iz = 1.0 / xc[:, 2]
     x, y = xc[:, 0] * iz, xc[:, 1] * iz
-    uv, (duu, duv, dvu, dvv) = _distort(x, y, cam, jacobian)
+    uv, (duu, duv, dvu, dvv) = _distort(x, y, cam[6:15], jacobian)
     if not jacobian:
         return uv
     D = np.empty((len(x), 2, 2))
@@ -133,46 +136,92 @@ def project_points(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
     return uv, D @ P @ R
 
 
-def _distort(x: np.ndarray, y: np.ndarray, cam: np.ndarray, jacobian: bool):
+def _distort(x: np.ndarray, y: np.ndarray, intrinsics, jacobian: bool):
     """Pixels (N, 2) of normalised image points (pinhole, k1, k2, p1, p2, k3), and ``d (u, v) / d (x, y)``.
 
-    The derivative comes as its four entries ``(du/dx, du/dy, dv/dx, dv/dy)``, each (N,), or Nones.
+    ``intrinsics`` are ``fx, fy, cx, cy, k1, k2, p1, p2, k3``, each a scalar
+    or one value per point. The derivative comes as its four entries
+    ``(du/dx, du/dy, dv/dx, dv/dy)``, each (N,), or Nones.
     """
-    k1, k2, p1, p2, k3 = cam[10:15]
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = intrinsics
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
     yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    uv = np.stack([cam[6] * xd + cam[8], cam[7] * yd + cam[9]], 1)
+    uv = np.stack([fx * xd + cx, fy * yd + cy], 1)
     if not jacobian:
         return uv, (None,) * 4
     d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
     b = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
     return uv, (
-        cam[6] * (radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x),
-        cam[6] * b,
-        cam[7] * b,
-        cam[7] * (radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x),
+        fx * (radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x),
+        fx * b,
+        fy * b,
+        fy * (radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x),
     )
+
+
+class ViewPoints:
+    """Points seen through fixed cameras: which camera sees each point.
+
+    Multi-view residuals evaluate all of an object's points in all cameras in
+    one call; the points come grouped by camera (contiguous runs), so the
+    rigid part is one matrix product per camera and the lens model runs once
+    over all points with per-point intrinsics.
+
+    Parameters
+    ----------
+    cams : ndarray, shape (V, 15) or (15,)
+        Camera blocks.
+    view : ndarray of int, shape (N,), optional
+        Camera of each point, non-decreasing; all points in camera 0 when omitted.
+    n : int, optional
+        Number of points when ``view`` is omitted.
+    """
+
+    def __init__(self, cams: np.ndarray, view: np.ndarray | None = None, n: int | None = None) -> None:
+        cams = np.atleast_2d(np.asarray(cams, np.float64))
+        view = np.zeros(n, int) if view is None else np.asarray(view, int)
+        if len(view) and np.any(np.diff(view) < 0):
+            raise ValueError("ViewPoints: points must be grouped by camera (non-decreasing view indices)")
+        self.view = view
+        edges = np.flatnonzero(np.diff(view)) + 1
+        starts, stops = np.r_[0, edges], np.r_[edges, len(view)]
+        self.runs = [(slice(int(a), int(b)), cv2.Rodrigues(cams[view[a], :3])[0], cams[view[a], 3:6])
+                     for a, b in zip(starts, stops) if b > a]
+        used = np.unique(view)
+        # One camera: scalars broadcast; several: per-point values.
+        self.intrinsics = tuple(cams[used[0], 6:15]) if len(used) == 1 else tuple(cams[view, 6:15].T)
+
+    def camera_points(self, rot: np.ndarray, t: np.ndarray, local: np.ndarray) -> np.ndarray:
+        """Camera-frame coordinates (N, 3) of object points ``local`` at rotation ``rot``, translation ``t``."""
+        xc = np.empty((len(local), 3))
+        for run, r_cam, t_cam in self.runs:
+            xc[run] = local[run] @ (r_cam @ rot).T + (r_cam @ t + t_cam)
+        return xc
+
+    def project(self, world: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) of world points (N, 3), each in its own camera."""
+        xc = self.camera_points(np.eye(3), np.zeros(3), world)
+        iz = 1.0 / xc[:, 2]
+        return _distort(xc[:, 0] * iz, xc[:, 1] * iz, self.intrinsics, False)[0]
 
 
 class ObjectProjection:
     """Image points of an object's points at a pose, and the pull-back of image gradients onto the pose.
 
-    What the photometric cost needs: ``g @ d uv / d pose`` for one image
-    gradient ``g`` per point, without the (N, 2, 3) and (N, 3, 6) Jacobian
+    What the photometric and corner costs need: ``g @ d uv / d pose`` for one
+    image gradient ``g`` per point, without (N, 2, 3) and (N, 3, 6) Jacobian
     tensors (the chain is contracted from the image side, point by point).
     """
 
-    def __init__(self, pose: np.ndarray, local: np.ndarray, cam: np.ndarray) -> None:
+    def __init__(self, pose: np.ndarray, local: np.ndarray, views: ViewPoints) -> None:
         rot, self._d_rot = cv2.Rodrigues(np.asarray(pose[:3], np.float64))
-        self._local = local
-        self._r_cam = cv2.Rodrigues(cam[:3])[0]
-        # World to camera in one step: x_cam = (R_cam R) local + (R_cam t + t_cam).
-        xc = local @ (self._r_cam @ rot).T + (self._r_cam @ pose[3:6] + cam[3:6])
+        self._local, self._views = local, views
+        xc = views.camera_points(rot, np.asarray(pose[3:6], np.float64), local)
         self._iz = 1.0 / xc[:, 2]
         x, y = xc[:, 0] * self._iz, xc[:, 1] * self._iz
-        self.uv, (self._duu, self._duv, self._dvu, self._dvv) = _distort(x, y, cam, True)
+        self.uv, (self._duu, self._duv, self._dvu, self._dvv) = _distort(x, y, views.intrinsics, True)
         self._x, self._y = x, y
 
     def pull(self, gradient: np.ndarray) -> np.ndarray:
@@ -182,17 +231,27 @@ class ObjectProjection:
         gy = gu * self._duv + gv * self._dvv
         iz = self._iz
         h_cam = np.stack([gx * iz, gy * iz, -(gx * self._x + gy * self._y) * iz], 1)
-        h = h_cam @ self._r_cam  # d / d world point
-        out = np.empty((len(h), 6))
+        out = np.empty((len(h_cam), 6))
+        h = out[:, 3:]  # d / d world point = d / d translation
+        for run, r_cam, _ in self._views.runs:
+            h[run] = h_cam[run] @ r_cam
         # cv2.Rodrigues' Jacobian: dR[k, 3a + b] = d R_ab / d r_k, so d/dr_k = sum_ab h_a dR_kab local_b.
         out[:, :3] = (h[:, :, None] * self._local[:, None, :]).reshape(-1, 9) @ self._d_rot.T
-        out[:, 3:] = h
         return out
 
+    def jacobian(self) -> np.ndarray:
+        """``d uv / d pose``, shape (N, 2, 6)."""
+        n = len(self.uv)
+        return np.stack([self.pull(np.broadcast_to(g, (n, 2))) for g in np.eye(2)], 1)
 
-def project_object(pose: np.ndarray, local: np.ndarray, cam: np.ndarray) -> ObjectProjection:
-    """:class:`ObjectProjection` of points ``local`` (N, 3) of an object at ``pose`` through camera ``cam``."""
-    return ObjectProjection(pose, local, cam)
+
+def project_object(pose: np.ndarray, local: np.ndarray, cam: np.ndarray | ViewPoints) -> ObjectProjection:
+    """:class:`ObjectProjection` of points ``local`` (N, 3) of an object at ``pose`` through ``cam``.
+
+    ``cam`` is one camera block (15,) or a :class:`ViewPoints` naming each point's camera.
+    """
+    views = cam if isinstance(cam, ViewPoints) else ViewPoints(cam, n=len(local))
+    return ObjectProjection(pose, local, views)
 
 
 def object_point_jacobian(pose: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

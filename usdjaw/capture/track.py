@@ -44,12 +44,12 @@ from usdjaw.capture.geometry import (
     average_poses,
     camera_block,
     matrix_from_block,
-    object_point_jacobian,
     pose_block,
     pose_difference,
     project_object,
     project_points,
     robustify,
+    ViewPoints,
 )
 from usdjaw.capture.images import read_grey, scan_images
 from usdjaw.capture.render import BLACK, TEXTURE_PPM, WHITE, face_texture
@@ -103,6 +103,11 @@ class TrackOptions:
         Padding of a cube's predicted image box on every side, in units of
         the box's larger side: room for motion between frames before a view
         falls back to full-image detection.
+    chunk_frames : int
+        ``track`` runs the frames in chunks of this many, each from a fresh
+        start and in any worker: long enough that the first frame's
+        whole-image detection is rare, short enough to share a take among a
+        few workers.
     """
 
     huber_px: float = 1.0
@@ -118,6 +123,7 @@ class TrackOptions:
     max_refine_deg: float = 1.0
     roi: bool = True
     roi_pad: float = 1.5
+    chunk_frames: int = 12
 
 
 @dataclass
@@ -169,84 +175,85 @@ class FrameResult:
 
 
 class _CornerCost(pyceres.CostFunction):
-    """All tag corners of one cube in one camera; block: cube pose (6)."""
+    """All tag corners of one cube in all views; block: cube pose (6)."""
 
-    def __init__(self, cam: np.ndarray, local: np.ndarray, observed: np.ndarray, k: float) -> None:
+    def __init__(self, views: ViewPoints, local: np.ndarray, observed: np.ndarray, k: float) -> None:
         super().__init__()
-        self.cam, self.local, self.observed, self.k = cam, local, observed, k
+        self.views, self.local, self.observed, self.k = views, local, observed, k
         self.set_num_residuals(2 * len(local))
         self.set_parameter_block_sizes([6])
 
     def Evaluate(self, parameters, residuals, jacobians) -> bool:
-        world, d_pose = object_point_jacobian(parameters[0], self.local)
+        proj = project_object(parameters[0], self.local, self.views)
         if jacobians is None or jacobians[0] is None:
-            residuals[:] = robustify(project_points(world, self.cam) - self.observed, None, self.k)[0].ravel()
+            residuals[:] = robustify(proj.uv - self.observed, None, self.k)[0].ravel()
             return True
-        uv, d_pts = project_points(world, self.cam, jacobian=True)
-        e, J = robustify(uv - self.observed, d_pts @ d_pose, self.k)
+        e, J = robustify(proj.uv - self.observed, proj.jacobian(), self.k)
         residuals[:] = e.ravel()
         jacobians[0][:] = J.reshape(-1)
         return True
 
 
 class _PhotoCost(pyceres.CostFunction):
-    """Eq. 4 for one cube in one camera, with per-face gain and bias projected out.
+    """Eq. 4 for one cube in all views, with per-face, per-view gain and bias projected out.
 
-    Residual ``(I - P_f) s_f`` per face ``f``, where ``s_f`` are the image
-    samples and ``P_f`` projects onto span{colour, 1}: the least-squares
-    affine colour fit is eliminated (variable projection, Kaufman's Jacobian).
+    Residual ``(I - P_f) s_f`` per face and view ``f``, where ``s_f`` are the
+    image samples and ``P_f`` projects onto span{colour, 1}: the
+    least-squares affine colour fit is eliminated (variable projection,
+    Kaufman's Jacobian). The samples of all views are read from one atlas of
+    image crops (intensity and gradients as three channels), so an
+    evaluation is one projection and one ``cv2.remap``.
     """
 
-    def __init__(self, cam: np.ndarray, roi: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-                 local: np.ndarray, colours: np.ndarray, groups: np.ndarray, k: float) -> None:
+    def __init__(self, views: ViewPoints, atlas: np.ndarray, place: np.ndarray, local: np.ndarray,
+                 colours: np.ndarray, counts: np.ndarray, k: float) -> None:
         super().__init__()
-        self.cam = cam
-        self.image, self.gx, self.gy, self.offset = roi
-        self.local, self.groups, self.k = local, groups, k
-        h, w = self.image.shape
-        self.limit = np.array([w - 2.0, h - 2.0])
-        # Orthonormal basis of span{colour, 1} per face group, for the projection.
-        self.bases = []
-        for g in np.unique(groups):
-            idx = np.flatnonzero(groups == g)
-            A = np.stack([colours[idx], np.ones(len(idx))], 1)
-            q, _ = np.linalg.qr(A)
-            self.bases.append((idx, q))
+        self.views, self.atlas, self.local, self.k = views, atlas, local, k
+        # Per point: atlas position = image position + shift; inside the crop for lo <= . <= hi.
+        self.shift, self.lo, self.hi = place[:, 0:2], place[:, 2:4], place[:, 4:6]
+        self.counts = counts
+        self.starts = np.r_[0, np.cumsum(counts)[:-1]]
+        # span{colour, 1} per group has the orthonormal basis {1/sqrt(n), q}, q the unit centred colours.
+        centred = colours - np.repeat(np.add.reduceat(colours, self.starts) / counts, counts)
+        norm = np.sqrt(np.add.reduceat(centred**2, self.starts))
+        self.q = centred / np.repeat(np.where(norm > 0, norm, 1.0), counts)
         self.set_num_residuals(len(local))
         self.set_parameter_block_sizes([6])
 
     def _project_out(self, x: np.ndarray) -> np.ndarray:
-        """``(I - P_f) x`` per face group, for samples (N,) or Jacobian columns (N, k)."""
-        out = x.copy()
-        for idx, q in self.bases:
-            out[idx] -= q @ (q.T @ x[idx])
-        return out
+        """``(I - P_f) x`` per group, for samples (N,) or Jacobian columns (N, k)."""
+        q = self.q if x.ndim == 1 else self.q[:, None]
+        mean = np.add.reduceat(x, self.starts, axis=0) / (self.counts if x.ndim == 1 else self.counts[:, None])
+        along = np.add.reduceat(q * x, self.starts, axis=0)
+        return x - np.repeat(mean, self.counts, axis=0) - q * np.repeat(along, self.counts, axis=0)
 
     def samples(self, pose: np.ndarray, jacobian: bool):
-        view = project_object(pose, self.local, self.cam)
-        uv = view.uv - self.offset
-        inside = np.all((uv >= 1.0) & (uv <= self.limit), axis=1)
-        m = uv.astype(np.float32).reshape(-1, 1, 2)
-        s = cv2.remap(self.image, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
-        s = np.where(inside, s, 0.0)
+        """Image samples (N,), their derivative by the pose (N, 6) or None, and which are inside their crop."""
+        proj = project_object(pose, self.local, self.views)
+        c = proj.uv + self.shift
+        inside = np.all((c >= self.lo) & (c <= self.hi), axis=1)
+        m = c.astype(np.float32).reshape(-1, 1, 2)
+        v = cv2.remap(self.atlas, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)
+        s = np.where(inside, v[:, 0], 0.0)
         if not jacobian:
-            return s, None
-        gx = cv2.remap(self.gx, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
-        gy = cv2.remap(self.gy, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
-        return s, view.pull(np.stack([gx, gy], 1) * inside[:, None])
+            return s, None, inside
+        return s, proj.pull(v[:, 1:] * inside[:, None]), inside
 
-    def residual(self, pose: np.ndarray) -> np.ndarray:
-        return self._project_out(self.samples(pose, False)[0].astype(np.float64))
+    def energy(self, pose: np.ndarray) -> float:
+        """Sum of the robustified squared residuals; infinite when a sample leaves the crops."""
+        s, _, inside = self.samples(pose, False)
+        if not inside.all():
+            return float("inf")
+        return float(np.sum(robustify(self._project_out(s)[:, None], None, self.k)[0] ** 2))
 
     def Evaluate(self, parameters, residuals, jacobians) -> bool:
         want = jacobians is not None and jacobians[0] is not None
-        s, J = self.samples(parameters[0], want)
-        r = self._project_out(s.astype(np.float64))
+        s, J, _ = self.samples(parameters[0], want)
+        r = self._project_out(s)
         if not want:
             residuals[:] = robustify(r[:, None], None, self.k)[0].ravel()
             return True
-        J = self._project_out(J)
-        e, Jr = robustify(r[:, None], J[:, None, :], self.k)
+        e, Jr = robustify(r[:, None], self._project_out(J)[:, None, :], self.k)
         residuals[:] = e.ravel()
         jacobians[0][:] = Jr.reshape(-1)
         return True
@@ -255,18 +262,26 @@ class _PhotoCost(pyceres.CostFunction):
 #: A tag seen in the previous frame facing a camera at least this much (cosine of the viewing angle) is
 #: expected in that camera's regions of interest; when it is missing the view is detected again in full.
 _EXPECT_COS = 0.5
+#: A cube's previous pose starts this frame's corner solve (no PnP) when the corners' median distance
+#: from it is at most this, pixels.
+_KEEP_PREVIOUS_PX = 3.0
+#: Expected tag colours are recomputed when the pulled-back point spread moved this far (relative,
+#: Frobenius) from the one they were computed for.
+_COLOUR_REUSE = 0.05
+_EDGE_BAND = 0.1
 #: Room between a tag and the edge of its detection region, pixels, beyond the adaptive threshold's
 #: largest window (23 px by default) and the corner refinement window.
 _ROI_EDGE_PX = 16.0
 
 
-def _solve(problem: pyceres.Problem, iterations: int, function_tolerance: float) -> pyceres.SolverSummary:
+def _solve(problem: pyceres.Problem, iterations: int, function_tolerance: float,
+           parameter_tolerance: float) -> pyceres.SolverSummary:
     options = pyceres.SolverOptions()
     options.linear_solver_type = pyceres.LinearSolverType.DENSE_QR
     options.max_num_iterations = iterations
     options.function_tolerance = function_tolerance
-    # Relative to |[rvec, t]| ~ 100 mm: steps below ~1e-6 mm stop the solve.
-    options.parameter_tolerance = 1e-8
+    # Relative to |[rvec, t]| ~ 100 mm.
+    options.parameter_tolerance = parameter_tolerance
     options.num_threads = 1
     summary = pyceres.SolverSummary()
     pyceres.solve(options, problem, summary)
@@ -288,6 +303,8 @@ class Tracker:
         self.layout = layout
         self.options = options or TrackOptions()
         self.blocks = [camera_block(c.K, c.dist, c.R, c.t) for c in cameras]
+        self._blocks = np.array(self.blocks).reshape(-1, 15)
+        self._colour_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.dictionary))
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -323,6 +340,7 @@ class Tracker:
         """Forget the previous frame (before a frame that does not follow the last one tracked)."""
         self._previous.clear()
         self._seen = None
+        self._colour_cache.clear()
 
     # -- detection -------------------------------------------------------------
     def detect(self, images: dict[str, np.ndarray | None]) -> dict[int, list[tuple[int, np.ndarray]]]:
@@ -487,8 +505,19 @@ class Tracker:
                                 criteria).reshape(4, 2)
 
     # -- corner pose -----------------------------------------------------------
-    def _initial_pose(self, obs: list[tuple[int, int, np.ndarray]]) -> np.ndarray:
-        """Best single-view PnP candidate over all observations of the cube (block [rvec, t])."""
+    def _corner_points(self, obs) -> tuple[np.ndarray, np.ndarray, ViewPoints]:
+        """Cube-frame corners (4 M, 3), their image points (4 M, 2) and cameras of observations ``obs``."""
+        local = np.concatenate([self.tag_corners[tag] for _, tag, _ in obs])
+        uv = np.concatenate([o[2] for o in obs])
+        return local, uv, ViewPoints(self._blocks, np.repeat([o[0] for o in obs], 4))
+
+    def _initial_pose(self, obs: list[tuple[int, int, np.ndarray]], previous: np.ndarray | None) -> np.ndarray:
+        """The previous frame's pose when the corners still fit it, else the best single-view PnP candidate.
+
+        Returns the block ``[rvec, t]``.
+        """
+        if previous is not None and np.median(self._corner_errors(previous, obs)) <= _KEEP_PREVIOUS_PX:
+            return previous.copy()
         by_cam: dict[int, list] = {}
         for ci, tag, uv in obs:
             by_cam.setdefault(ci, []).append((tag, uv))
@@ -509,18 +538,19 @@ class Tracker:
 
     def _corner_errors(self, pose: np.ndarray, obs) -> np.ndarray:
         """Reprojection distance of every corner of ``obs``, in their order, shape (4 len(obs),)."""
-        T = matrix_from_block(pose)
-        out = np.empty((len(obs), 4))
-        for ci in {o[0] for o in obs}:
-            rows = [k for k, o in enumerate(obs) if o[0] == ci]
-            local = np.concatenate([self.tag_corners[obs[k][1]] for k in rows])
-            uv = np.concatenate([obs[k][2] for k in rows])
-            world = local @ T[:3, :3].T + T[:3, 3]
-            out[rows] = np.linalg.norm(project_points(world, self.blocks[ci]) - uv, axis=1).reshape(-1, 4)
-        return out.ravel()
+        local, uv, views = self._corner_points(obs)
+        return np.linalg.norm(project_object(pose, local, views).uv - uv, axis=1)
 
-    def corner_pose(self, obs: list[tuple[int, int, np.ndarray]]) -> tuple[np.ndarray, list, float]:
+    def corner_pose(self, obs: list[tuple[int, int, np.ndarray]],
+                    previous: np.ndarray | None = None) -> tuple[np.ndarray, list, float]:
         """Least-squares cube pose over all tag corners in all views.
+
+        Parameters
+        ----------
+        obs : list of (camera index, tag, corners (4, 2))
+            Sorted by camera.
+        previous : ndarray, shape (6,), optional
+            The cube's pose in the previous frame: the start when the corners still fit it.
 
         Returns
         -------
@@ -531,18 +561,13 @@ class Tracker:
         rms : float
             Corner RMS, pixels.
         """
-        pose = self._initial_pose(obs)
+        pose = self._initial_pose(obs, previous)
         used = list(obs)
         for attempt in range(2):
             problem = pyceres.Problem()
-            by_cam: dict[int, list] = {}
-            for ci, tag, uv in used:
-                by_cam.setdefault(ci, []).append((tag, uv))
-            for ci, items in by_cam.items():
-                local = np.concatenate([self.tag_corners[t] for t, _ in items])
-                uv = np.concatenate([u for _, u in items])
-                problem.add_residual_block(_CornerCost(self.blocks[ci], local, uv, self.options.huber_px), None, [pose])
-            _solve(problem, 50, 1e-9)
+            local, uv, views = self._corner_points(used)
+            problem.add_residual_block(_CornerCost(views, local, uv, self.options.huber_px), None, [pose])
+            _solve(problem, 50, 1e-9, 1e-8)  # steps below ~1e-6 mm stop it
             err = self._corner_errors(pose, used).reshape(-1, 4)
             bad = err.max(1) > self.options.reject_px
             if attempt or not bad.any() or bad.all():
@@ -552,33 +577,36 @@ class Tracker:
         return pose, used, float(np.sqrt(np.mean(err**2)))
 
     # -- photometric refinement -----------------------------------------------
-    def _photo_costs(self, pose: np.ndarray, used, prepared) -> list[_PhotoCost]:
+    def _photo_cost(self, pose: np.ndarray, used, prepared) -> _PhotoCost | None:
+        """The cube's photometric cost over the tags each view saw, or None when no face is usable."""
         T = matrix_from_block(pose)
-        by_cam: dict[int, list[int]] = {}
-        for ci, tag, _ in used:
-            by_cam.setdefault(ci, []).append(tag)
-        costs = []
-        for ci, tags in by_cam.items():
-            centre = self.cameras[ci].centre
-            pts, cols, groups = [], [], []
-            for tag in tags:
-                local, face_mm, normal = self.samples[tag]
-                n_world = T[:3, :3] @ normal
-                mid = T[:3, :3] @ local.mean(0) + T[:3, 3]
-                view = centre - mid
-                if n_world @ view / np.linalg.norm(view) < self.options.min_cos:
-                    continue  # grazing: samples blur together and corners lie
-                colours = self._colours(ci, T, tag)
-                pts.append(local)
-                cols.append(colours)
-                groups.append(np.full(len(local), tag))
-            if pts:
-                costs.append(_PhotoCost(self.blocks[ci], prepared[ci], np.concatenate(pts), np.concatenate(cols),
-                                        np.concatenate(groups), self.options.huber_grey))
-        return costs
+        atlas, places = prepared
+        pts, cols, counts, view, place = [], [], [], [], []
+        for ci, tag, _ in used:  # by camera, then tag
+            local, _, normal = self.samples[tag]
+            mid = T[:3, :3] @ local.mean(0) + T[:3, 3]
+            sight = self.cameras[ci].centre - mid
+            if (T[:3, :3] @ normal) @ sight / np.linalg.norm(sight) < self.options.min_cos:
+                continue  # grazing: samples blur together and corners lie
+            pts.append(local)
+            cols.append(self._colours(ci, T, tag))
+            counts.append(len(local))
+            view.append(np.full(len(local), ci))
+            place.append(np.broadcast_to(places[ci], (len(local), 6)))
+        if not pts:
+            return None
+        return _PhotoCost(ViewPoints(self._blocks, np.concatenate(view)), atlas, np.concatenate(place),
+                          np.concatenate(pts), np.concatenate(cols), np.array(counts), self.options.huber_grey)
 
     def _colours(self, ci: int, T: np.ndarray, tag: int) -> np.ndarray:
-        """Expected grey levels of a tag's samples in camera ``ci`` with the cube at ``T``."""
+        """Expected grey levels of a tag's samples in camera ``ci`` with the cube at ``T``.
+
+        They depend on the pose only through the point spread pulled back onto
+        the face; the last ones computed for this camera and tag are reused
+        while that spread stays within ``_COLOUR_REUSE`` of theirs (from frame
+        to frame it barely changes, and a blur of the texture costs more than
+        the rest of the refinement).
+        """
         local, face_mm, _ = self.samples[tag]
         centre = local.mean(0)
         _, u, v = face_frame(self.tag_index[tag][1], self.layout.cube_size_mm)
@@ -587,10 +615,15 @@ class Tracker:
         A = np.stack([uv[1] - uv[0], uv[2] - uv[0]], 1)  # pixels per mm along u and v
         Ainv = np.linalg.inv(A)
         cov = self.options.psf_px**2 * Ainv @ Ainv.T
+        cached = self._colour_cache.get((ci, tag))
+        if cached is not None and np.linalg.norm(cached[0] - cov) <= _COLOUR_REUSE * np.linalg.norm(cached[0]):
+            return cached[1]
         # The coarsest texture resolving the spread by a texel keeps the filter small.
         sigma_min = np.sqrt(np.linalg.eigvalsh(cov).min())
         ppm = min((p for p in TEXTURE_PPM if p * sigma_min >= 1.0), default=max(TEXTURE_PPM))
-        return BLACK + (WHITE - BLACK) * _blurred_colours(self.textures[tag][ppm], ppm, face_mm, cov)
+        colours = BLACK + (WHITE - BLACK) * _blurred_colours(self.textures[tag][ppm], ppm, face_mm, cov)
+        self._colour_cache[(ci, tag)] = (cov, colours)
+        return colours
 
     def photometric(
         self, pose: np.ndarray, used, prepared, start: np.ndarray | None = None
@@ -602,10 +635,10 @@ class Tracker:
         pose : ndarray, shape (6,)
             The corner pose of this frame.
         used : list
-            Its tag observations (which tags each view saw).
-        prepared : dict
-            Camera index -> (image, gradient x, gradient y, offset): float32
-            crops around the detected tags and the crop's top-left pixel.
+            Its tag observations (which tags each view saw), sorted by camera.
+        prepared : tuple
+            The cube's image atlas and, per camera index, where its crop sits
+            in it (from ``_prepare``).
         start : ndarray, shape (6,), optional
             The previous frame's refined pose: used as the start when it fits better.
 
@@ -615,45 +648,58 @@ class Tracker:
         rms : float
             RMS photometric residual, grey levels.
         """
-        costs = self._photo_costs(pose, used, prepared)
-        if not costs:
+        cost = self._photo_cost(pose, used, prepared)
+        if cost is None:
             return pose, float("nan")
 
-        def energy(p):
-            return sum(float(np.sum(robustify(c.residual(p)[:, None], None, self.options.huber_grey)[0] ** 2))
-                       for c in costs)
-
         x = pose.copy()
-        if start is not None and energy(start) < energy(x):
+        if start is not None and cost.energy(start) < cost.energy(x):
             x = start.copy()
         problem = pyceres.Problem()
-        for c in costs:
-            problem.add_residual_block(c, None, [x])
-        # Image samples are float32: below ~1e-6 relative the cost is noise, not signal.
-        summary = _solve(problem, 30, 1e-6)
-        n = sum(c.num_residuals() for c in costs)
+        problem.add_residual_block(cost, None, [x])
+        # Image samples are float32 and cv2.remap places them to 1/32 pixel: below ~1e-6 relative the
+        # cost, and below ~1e-5 mm (rad) the step, is noise, not signal (Gauss-Newton steps that small
+        # fail and would only shrink the trust region).
+        summary = _solve(problem, 30, 1e-6, 1e-7)
         # Ceres' cost is half the sum of the robustified squares, i.e. half the energy.
-        return x, float(np.sqrt(2.0 * summary.final_cost / max(n, 1)))
+        return x, float(np.sqrt(2.0 * summary.final_cost / max(cost.num_residuals(), 1)))
 
     def _prepare(self, images: dict[str, np.ndarray | None], found: dict) -> dict[int, tuple]:
-        """Float crops and gradients of each view around its detected tags (the photometric step's images)."""
-        boxes: dict[int, list[np.ndarray]] = {}
-        for obs in found.values():
-            for ci, _, uv in obs:
-                boxes.setdefault(ci, []).append(uv)
+        """Per cube, an atlas of float crops around its tags in every view, with their gradients.
+
+        Returns
+        -------
+        dict of cube index -> (atlas, places)
+            ``atlas`` (H, W, 3) float32 stacks the crops (intensity, x and y
+            gradient); ``places[ci]`` is ``[shift (2), lo (2), hi (2)]``: a
+            pixel ``p`` of camera ``ci`` is at ``p + shift`` in the atlas, inside
+            its crop for ``lo <= p + shift <= hi`` (one pixel in from the edge,
+            so bilinear samples never read a neighbouring crop).
+        """
         prepared = {}
-        for ci, corners in boxes.items():
-            img = images[self.cameras[ci].name]
-            pts = np.concatenate(corners)
-            lo, hi = pts.min(0), pts.max(0)
-            # Samples reach a little past the tags (into the white border).
-            margin = 0.3 * (hi - lo).max() + 8.0
-            x0, y0 = np.maximum(np.floor(lo - margin), 0).astype(int)
-            x1, y1 = np.minimum(np.ceil(hi + margin), [img.shape[1], img.shape[0]]).astype(int)
-            crop = img[y0:y1, x0:x1].astype(np.float32)
-            gx = cv2.Sobel(crop, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-            gy = cv2.Sobel(crop, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-            prepared[ci] = (crop, gx, gy, np.array([x0, y0], float))
+        for k, obs in found.items():
+            by_cam: dict[int, list[np.ndarray]] = {}
+            for ci, _, uv in obs:
+                by_cam.setdefault(ci, []).append(uv)
+            crops, places, row = [], {}, 0
+            for ci, corners in by_cam.items():
+                img = images[self.cameras[ci].name]
+                pts = np.concatenate(corners)
+                lo, hi = pts.min(0), pts.max(0)
+                # Samples reach a little past the tags (into the white border).
+                margin = 0.3 * (hi - lo).max() + 8.0
+                x0, y0 = np.maximum(np.floor(lo - margin), 0).astype(int)
+                x1, y1 = np.minimum(np.ceil(hi + margin), [img.shape[1], img.shape[0]]).astype(int)
+                crop = img[y0:y1, x0:x1].astype(np.float32)
+                gx = cv2.Sobel(crop, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+                gy = cv2.Sobel(crop, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+                crops.append((row, cv2.merge([crop, gx, gy])))
+                places[ci] = np.array([-x0, row - y0, 1.0, row + 1.0, x1 - x0 - 2.0, row + y1 - y0 - 2.0])
+                row += y1 - y0
+            atlas = np.zeros((row, max(c.shape[1] for _, c in crops), 3), np.float32)
+            for r, c in crops:
+                atlas[r : r + c.shape[0], : c.shape[1]] = c
+            prepared[k] = (atlas, places)
         return prepared
 
     # -- one frame -------------------------------------------------------------
@@ -681,7 +727,7 @@ class Tracker:
                 self._previous.pop(cube.name, None)
                 continue
             ta = clock()
-            pose, used, rms = self.corner_pose(obs)
+            pose, used, rms = self.corner_pose(obs, self._previous.get(cube.name))
             tb = clock()
             seconds["pose"] += tb - ta
             views = len({o[0] for o in used})
@@ -696,7 +742,7 @@ class Tracker:
                 continue
             result.corner_pose = matrix_from_block(pose)
             if self.options.photometric:
-                refined, photo = self.photometric(pose, used, prepared, self._previous.get(cube.name))
+                refined, photo = self.photometric(pose, used, prepared[i], self._previous.get(cube.name))
                 seconds["photometric"] += clock() - tb
                 dt, dr = pose_difference(matrix_from_block(refined), result.corner_pose)
                 if dt <= self.options.max_refine_mm and dr <= self.options.max_refine_deg:
@@ -727,8 +773,14 @@ def _blurred_colours(texture: np.ndarray, ppm: float, face_mm: np.ndarray, cov_m
 
     The image's point spread, pulled back onto the face through the face's
     local affine map to the image, is an anisotropic Gaussian of covariance
-    ``cov_mm``; the texture is filtered with it (``cv2.filter2D``) and sampled
-    bilinearly.
+    ``cov_mm``. It is applied as two 1-D Gaussians (the decomposition of
+    Geusebroek et al., "Fast anisotropic Gauss filtering", 2003): one along
+    the texture's rows over the whole texture (``cv2.sepFilter2D``), then
+    one along the sheared direction ``(c / b, 1)`` evaluated only at the
+    samples, from bilinear reads of the first (``cv2.remap``). With
+    ``cov = [[a, c], [c, b]]``: ``b`` along the shear, ``a - c^2 / b`` along
+    the rows. A full 2-D filter of the texture costs several times more and
+    is only ever read at the samples.
 
     Parameters
     ----------
@@ -738,19 +790,27 @@ def _blurred_colours(texture: np.ndarray, ppm: float, face_mm: np.ndarray, cov_m
     face_mm : ndarray, shape (N, 2)
         Positions along ``u`` and ``v`` from the face's top-left corner, mm.
     cov_mm : ndarray, shape (2, 2)
+        In texels at least one texel in every direction (``Tracker._colours`` picks ``ppm`` so).
 
     Returns
     -------
     colours : ndarray, shape (N,), in [0, 1]
     """
-    cov = cov_mm * ppm**2
-    r = int(np.ceil(2.5 * np.sqrt(np.linalg.eigvalsh(cov).max())))
-    y, x = np.mgrid[-r : r + 1, -r : r + 1].astype(np.float64)
-    d = np.stack([x.ravel(), y.ravel()], 1)
-    k = np.exp(-0.5 * np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)).reshape(2 * r + 1, -1)
-    blurred = cv2.filter2D(texture, cv2.CV_32F, (k / k.sum()).astype(np.float32), borderType=cv2.BORDER_REPLICATE)
-    m = (face_mm * ppm - 0.5).astype(np.float32).reshape(-1, 1, 2)
-    return cv2.remap(blurred, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel().astype(np.float64)
+    (a, c), (_, b) = cov_mm * ppm**2
+    shear, var_rows = c / b, a - c * c / b
+    def taps(var):
+        r = int(np.ceil(2.5 * np.sqrt(var)))
+        k = np.arange(-r, r + 1.0)
+        w = np.exp(-0.5 * k * k / var)
+        return k, w / w.sum()
+    _, w_rows = taps(var_rows)
+    rows = cv2.sepFilter2D(texture, cv2.CV_32F, w_rows.astype(np.float32), np.ones(1, np.float32),
+                           borderType=cv2.BORDER_REPLICATE)
+    k, w = taps(b)
+    p = face_mm * ppm - 0.5
+    at = (p[:, None, :] + k[None, :, None] * np.array([shear, 1.0])).astype(np.float32)
+    reads = cv2.remap(rows, at, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return reads.astype(np.float64) @ w
 
 
 def _face_samples(layout: CubeLayout, face: str, tag: int, step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -779,7 +839,7 @@ def _face_samples(layout: CubeLayout, face: str, tag: int, step: float) -> tuple
     face_mm = np.stack([a, b], 1) + 0.5 * layout.cube_size_mm
     ppm = 24.0
     soft = _blurred_colours(face_texture(layout, tag, ppm), ppm, face_mm, np.eye(2) * 0.25**2)
-    keep = ((soft > 0.02) & (soft < 0.98)) | (np.arange(len(a)) % 4 == 0)
+    keep = ((soft > _EDGE_BAND) & (soft < 1.0 - _EDGE_BAND)) | (np.arange(len(a)) % 4 == 0)
     pts = c + a[keep, None] * u + b[keep, None] * v
     return pts, face_mm[keep], np.cross(v, u)
 
@@ -868,8 +928,12 @@ def track(
         A frame with the teeth together (J = I), where every cube is seen.
     options : TrackOptions, optional
     workers : int
-        Processes; frames are split into contiguous chunks (so each chunk's
-        photometric refinement can start from its previous frame).
+        Processes. Frames are tracked in chunks of ``options.chunk_frames``
+        contiguous frames, each from a fresh start (``Tracker.reset``), whatever the
+        number of workers: within a chunk every frame starts from the previous
+        one (detection regions, corner and photometric start, expected
+        colours), so the poses depend on the chunking, which therefore does
+        not depend on ``workers``.
     progress : bool
 
     Returns
@@ -892,9 +956,11 @@ def track(
         raise CaptureError(f"{images}: neutral frame {neutral} has no images; pass --neutral with a frame in "
                            f"{all_frames[0]}..{all_frames[-1]}")
     options = options or TrackOptions()
+    if options.chunk_frames < 1:
+        raise CaptureError(f"TrackOptions.chunk_frames must be >= 1, got {options.chunk_frames}")
     workers = max(1, min(int(workers), len(all_frames)))
-    chunk = max(1, min(16, int(np.ceil(len(all_frames) / workers))))
-    chunks = [all_frames[i : i + chunk] for i in range(0, len(all_frames), chunk)]
+    n = options.chunk_frames
+    chunks = [all_frames[i : i + n] for i in range(0, len(all_frames), n)]
     results: list[FrameResult] = []
     bar = tqdm(total=len(all_frames), desc="track", unit="frame", disable=not progress)
     if workers == 1:
