@@ -305,6 +305,22 @@ def test_analytic_jacobians_match_finite_differences():
     num = np.stack([np.einsum("nc,nc->n", grad, project_points(world(pose + h * e), cam)
                               - project_points(world(pose - h * e), cam)) / (2 * h) for e in np.eye(6)], axis=1)
     np.testing.assert_allclose(view.pull(grad), num, rtol=1e-5, atol=1e-5)
+    # The same over several cameras at once (the tracker's one block per cube).
+    from usdjaw.capture.geometry import ViewPoints
+
+    cam2 = cam.copy()
+    cam2[:6] = [-0.2, 0.4, 0.1, -8.0, 4.0, 350.0]
+    cam2[10:15] = [0.05, -0.02, -0.001, 0.003, 0.0]
+    views = ViewPoints(np.stack([cam, cam2]), np.array([0, 0, 0, 1, 1, 1, 1]))
+    both = project_object(pose, pts, views)
+    split = np.r_[project_points(world(pose)[:3], cam), project_points(world(pose)[3:], cam2)]
+    np.testing.assert_allclose(both.uv, split, atol=1e-9)
+    np.testing.assert_allclose(views.project(world(pose)), split, atol=1e-9)
+    num = np.stack([(project_object(pose + h * e, pts, views).uv - project_object(pose - h * e, pts, views).uv)
+                    / (2 * h) for e in np.eye(6)], axis=2)
+    np.testing.assert_allclose(both.jacobian(), num, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="grouped by camera"):
+        ViewPoints(np.stack([cam, cam2]), np.array([0, 1, 0]))
     # Per-point Huber: squared norms follow rho, and the Jacobian is exact (outliers included).
     A = rng.normal(size=(7, 2, 3))
     x = rng.normal(size=3)

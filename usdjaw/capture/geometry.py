@@ -193,16 +193,20 @@ class ViewPoints:
         # One camera: scalars broadcast; several: per-point values.
         self.intrinsics = tuple(cams[used[0], 6:15]) if len(used) == 1 else tuple(cams[view, 6:15].T)
 
-    def camera_points(self, rot: np.ndarray, t: np.ndarray, local: np.ndarray) -> np.ndarray:
-        """Camera-frame coordinates (N, 3) of object points ``local`` at rotation ``rot``, translation ``t``."""
-        xc = np.empty((len(local), 3))
+    def camera_points(self, rot: np.ndarray, t: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Object points ``local`` (N, 3) at rotation ``rot``, translation ``t``, in their cameras' frames.
+
+        Returns the camera-frame points (N, 3) and the same without the translations, ``R_cam rot local``.
+        """
+        xc, rotated = np.empty((len(local), 3)), np.empty((len(local), 3))
         for run, r_cam, t_cam in self.runs:
-            xc[run] = local[run] @ (r_cam @ rot).T + (r_cam @ t + t_cam)
-        return xc
+            rotated[run] = local[run] @ (r_cam @ rot).T
+            xc[run] = rotated[run] + (r_cam @ t + t_cam)
+        return xc, rotated
 
     def project(self, world: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) of world points (N, 3), each in its own camera."""
-        xc = self.camera_points(np.eye(3), np.zeros(3), world)
+        xc = self.camera_points(np.eye(3), np.zeros(3), world)[0]
         iz = 1.0 / xc[:, 2]
         return _distort(xc[:, 0] * iz, xc[:, 1] * iz, self.intrinsics, False)[0]
 
@@ -216,9 +220,13 @@ class ObjectProjection:
     """
 
     def __init__(self, pose: np.ndarray, local: np.ndarray, views: ViewPoints) -> None:
-        rot, self._d_rot = cv2.Rodrigues(np.asarray(pose[:3], np.float64))
-        self._local, self._views = local, views
-        xc = views.camera_points(rot, np.asarray(pose[3:6], np.float64), local)
+        rot, d_rot = cv2.Rodrigues(np.asarray(pose[:3], np.float64))
+        # d (rot l) / d r_k = [j_k]x rot l for every l, with j_k = vee(dR_k rot^T): the rotation vector's
+        # Jacobian, read off cv2.Rodrigues' derivative. Then g . d (rot l) / d r = ((rot l) x g) . j.
+        skew = d_rot.reshape(3, 3, 3) @ rot.T
+        self._jac_rot = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], 1)  # row k = j_k
+        self._views = views
+        xc, self._rotated = views.camera_points(rot, np.asarray(pose[3:6], np.float64), local)
         self._iz = 1.0 / xc[:, 2]
         x, y = xc[:, 0] * self._iz, xc[:, 1] * self._iz
         self.uv, (self._duu, self._duv, self._dvu, self._dvv) = _distort(x, y, views.intrinsics, True)
@@ -230,13 +238,15 @@ class ObjectProjection:
         gx = gu * self._duu + gv * self._dvu
         gy = gu * self._duv + gv * self._dvv
         iz = self._iz
-        h_cam = np.stack([gx * iz, gy * iz, -(gx * self._x + gy * self._y) * iz], 1)
-        out = np.empty((len(h_cam), 6))
-        h = out[:, 3:]  # d / d world point = d / d translation
+        # The gradient by the camera-frame point, and (R_cam rot l) x it: both taken back to the world
+        # by R_cam (cross products commute with rotations).
+        hx, hy, hz = gx * iz, gy * iz, -(gx * self._x + gy * self._y) * iz
+        wx, wy, wz = self._rotated[:, 0], self._rotated[:, 1], self._rotated[:, 2]
+        both = np.stack([wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx, hx, hy, hz], 1)
+        out = np.empty((len(both), 6))
         for run, r_cam, _ in self._views.runs:
-            h[run] = h_cam[run] @ r_cam
-        # cv2.Rodrigues' Jacobian: dR[k, 3a + b] = d R_ab / d r_k, so d/dr_k = sum_ab h_a dR_kab local_b.
-        out[:, :3] = (h[:, :, None] * self._local[:, None, :]).reshape(-1, 9) @ self._d_rot.T
+            out[run, :3] = both[run, :3] @ (r_cam @ self._jac_rot.T)
+            out[run, 3:] = both[run, 3:] @ r_cam
         return out
 
     def jacobian(self) -> np.ndarray:
@@ -294,23 +304,25 @@ def robustify(e: np.ndarray, J: np.ndarray | None, k: float) -> tuple[np.ndarray
     e_robust : ndarray, shape (N, D)
     J_robust : ndarray, shape (N, D, P) or None
     """
-    s = np.einsum("nd,nd->n", e, e)
-    out = s > k * k
-    if not np.any(out):
+    s = np.sum(e * e, axis=1)
+    out = np.flatnonzero(s > k * k)
+    if not len(out):
         return e, J
-    w = np.ones_like(s)
-    dw_ds = np.zeros_like(s)
-    so = s[out]
+    # Only the outliers change (usually few): w and the Jacobian are computed for those rows alone.
+    so, eo = s[out], e[out]
     root = np.sqrt(so)
     rho = 2.0 * k * root - k * k
-    w[out] = np.sqrt(rho / so)
-    # d w / d s = (rho' s - rho) / (2 s^2 w), rho' = k / sqrt(s).
-    dw_ds[out] = (k * root - rho) / (2.0 * so * so * w[out])
-    er = e * w[:, None]
+    w = np.sqrt(rho / so)
+    er = e.copy()
+    er[out] = eo * w[:, None]
     if J is None:
         return er, None
-    grad_s = 2.0 * np.einsum("nd,ndp->np", e, J)
-    Jr = J * w[:, None, None] + e[:, :, None] * (dw_ds[:, None] * grad_s)[:, None, :]
+    # d w / d s = (rho' s - rho) / (2 s^2 w), rho' = k / sqrt(s).
+    dw_ds = (k * root - rho) / (2.0 * so * so * w)
+    Jo = J[out]
+    grad_s = 2.0 * np.sum(eo[:, :, None] * Jo, axis=1)
+    Jr = J.copy()
+    Jr[out] = Jo * w[:, None, None] + eo[:, :, None] * (dw_ds[:, None] * grad_s)[:, None, :]
     return er, Jr
 
 

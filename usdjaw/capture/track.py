@@ -231,20 +231,14 @@ class _PhotoCost(pyceres.CostFunction):
         """Image samples (N,), their derivative by the pose (N, 6) or None, and which are inside their crop."""
         proj = project_object(pose, self.local, self.views)
         c = proj.uv + self.shift
-        inside = np.all((c >= self.lo) & (c <= self.hi), axis=1)
+        ok = (c >= self.lo) & (c <= self.hi)
+        inside = ok[:, 0] & ok[:, 1]
         m = c.astype(np.float32).reshape(-1, 1, 2)
         v = cv2.remap(self.atlas, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)
         s = np.where(inside, v[:, 0], 0.0)
         if not jacobian:
             return s, None, inside
         return s, proj.pull(v[:, 1:] * inside[:, None]), inside
-
-    def energy(self, pose: np.ndarray) -> float:
-        """Sum of the robustified squared residuals; infinite when a sample leaves the crops."""
-        s, _, inside = self.samples(pose, False)
-        if not inside.all():
-            return float("inf")
-        return float(np.sum(robustify(self._project_out(s)[:, None], None, self.k)[0] ** 2))
 
     def Evaluate(self, parameters, residuals, jacobians) -> bool:
         want = jacobians is not None and jacobians[0] is not None
@@ -267,8 +261,11 @@ _EXPECT_COS = 0.5
 _KEEP_PREVIOUS_PX = 3.0
 #: Expected tag colours are recomputed when the pulled-back point spread moved this far (relative,
 #: Frobenius) from the one they were computed for.
-_COLOUR_REUSE = 0.05
+_COLOUR_REUSE = 0.1
 _EDGE_BAND = 0.1
+#: A corner pose this close to the previous frame's refined pose (a few times the corner poses'
+#: frame-to-frame jitter) means the cube has not moved: its photometric refinement starts there.
+_STILL_MM, _STILL_DEG = 0.02, 0.2
 #: Room between a tag and the edge of its detection region, pixels, beyond the adaptive threshold's
 #: largest window (23 px by default) and the corner refinement window.
 _ROI_EDGE_PX = 16.0
@@ -277,7 +274,8 @@ _ROI_EDGE_PX = 16.0
 def _solve(problem: pyceres.Problem, iterations: int, function_tolerance: float,
            parameter_tolerance: float) -> pyceres.SolverSummary:
     options = pyceres.SolverOptions()
-    options.linear_solver_type = pyceres.LinearSolverType.DENSE_QR
+    # Six unknowns and up to ~10^4 residuals: the normal equations are the cheap way (well conditioned here).
+    options.linear_solver_type = pyceres.LinearSolverType.DENSE_NORMAL_CHOLESKY
     options.max_num_iterations = iterations
     options.function_tolerance = function_tolerance
     # Relative to |[rvec, t]| ~ 100 mm.
@@ -315,6 +313,7 @@ class Tracker:
         # image exactly as the detector does, so its corners equal full-image detection's.
         raw = cv2.aruco.DetectorParameters()
         raw.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+        self._raw_params = raw
         self._raw_detector = cv2.aruco.ArucoDetector(dictionary, raw)
         self._params = params
         self._modules = 4.0 * (dictionary.markerSize + 2 * params.markerBorderBits)
@@ -323,11 +322,16 @@ class Tracker:
         self.tag_index = layout.tag_index()
         self.tag_corners = {}
         self.samples = {}
+        # Per tag: its samples' centre and 1 mm steps along the face's u and v (cube frame).
+        self._probes: dict[int, np.ndarray] = {}
         self.textures = {}
         for cube in layout.cubes:
             for face, tag in cube.faces.items():
                 self.tag_corners[tag] = _face_corners(layout, face)
                 self.samples[tag] = _face_samples(layout, face, tag, self.options.sample_mm)
+                centre = self.samples[tag][0].mean(0)
+                _, u, v = face_frame(face, layout.cube_size_mm)
+                self._probes[tag] = np.stack([centre, centre + u, centre + v])
                 self.textures[tag] = {p: face_texture(layout, tag, p) for p in TEXTURE_PPM}
         self._previous: dict[str, np.ndarray] = {}
         # Tags each camera saw in the previous frame (None: no previous frame).
@@ -446,6 +450,12 @@ class Tracker:
         cubes, regions = self._predicted_boxes(ci, (h, w))
         out, where = [], {}
         for r, (x0, y0, x1, y1) in enumerate(b.astype(int) for b in regions):
+            # The detector's perimeter limits are fractions of the image's larger side: rescaled so a
+            # region accepts the contours the whole image would (no smaller candidates to decode).
+            scale = max(h, w) / max(x1 - x0, y1 - y0)
+            self._raw_params.minMarkerPerimeterRate = self._params.minMarkerPerimeterRate * scale
+            self._raw_params.maxMarkerPerimeterRate = self._params.maxMarkerPerimeterRate * scale
+            self._raw_detector.setDetectorParameters(self._raw_params)
             corners, ids, _ = self._raw_detector.detectMarkers(img[y0:y1, x0:x1])
             if ids is None:
                 continue
@@ -607,11 +617,7 @@ class Tracker:
         to frame it barely changes, and a blur of the texture costs more than
         the rest of the refinement).
         """
-        local, face_mm, _ = self.samples[tag]
-        centre = local.mean(0)
-        _, u, v = face_frame(self.tag_index[tag][1], self.layout.cube_size_mm)
-        probe = np.stack([centre, centre + u, centre + v]) @ T[:3, :3].T + T[:3, 3]
-        uv = project_points(probe, self.blocks[ci])
+        uv = project_points(self._probes[tag] @ T[:3, :3].T + T[:3, 3], self.blocks[ci])
         A = np.stack([uv[1] - uv[0], uv[2] - uv[0]], 1)  # pixels per mm along u and v
         Ainv = np.linalg.inv(A)
         cov = self.options.psf_px**2 * Ainv @ Ainv.T
@@ -621,6 +627,7 @@ class Tracker:
         # The coarsest texture resolving the spread by a texel keeps the filter small.
         sigma_min = np.sqrt(np.linalg.eigvalsh(cov).min())
         ppm = min((p for p in TEXTURE_PPM if p * sigma_min >= 1.0), default=max(TEXTURE_PPM))
+        face_mm = self.samples[tag][1]
         colours = BLACK + (WHITE - BLACK) * _blurred_colours(self.textures[tag][ppm], ppm, face_mm, cov)
         self._colour_cache[(ci, tag)] = (cov, colours)
         return colours
@@ -640,7 +647,9 @@ class Tracker:
             The cube's image atlas and, per camera index, where its crop sits
             in it (from ``_prepare``).
         start : ndarray, shape (6,), optional
-            The previous frame's refined pose: used as the start when it fits better.
+            The previous frame's refined pose: the start when this frame's
+            corner pose is within its own uncertainty of it (the cube has not
+            moved, so the refinement carries on from where it was).
 
         Returns
         -------
@@ -653,8 +662,10 @@ class Tracker:
             return pose, float("nan")
 
         x = pose.copy()
-        if start is not None and cost.energy(start) < cost.energy(x):
-            x = start.copy()
+        if start is not None:
+            dt, dr = pose_difference(matrix_from_block(start), matrix_from_block(pose))
+            if dt <= _STILL_MM and dr <= _STILL_DEG:
+                x = start.copy()
         problem = pyceres.Problem()
         problem.add_residual_block(cost, None, [x])
         # Image samples are float32 and cv2.remap places them to 1/32 pixel: below ~1e-6 relative the
