@@ -123,9 +123,10 @@ def main() -> None:
                   f"({p['photometric'] / t_bare:.2f}x bare)")
             print(f"      total                                 {tot:7.3f}  ({tot / t_bare:.2f}x bare)")
         views = sum(counts.values())
-        print(f"  views detected in predicted regions {counts['roi']}/{views}, whole image after the regions "
-              f"missed or might have cut a tag {counts['fallback']}/{views}, whole image with no prediction "
-              f"(first frame, after a lost cube) {counts['full']}/{views}")
+        print(f"  views detected in predicted regions {counts['roi']}/{views}, in regions re-centred on the "
+              f"cubes' motion {counts['recentred']}/{views}, whole image after the regions missed or might have "
+              f"cut a tag {counts['fallback']}/{views}, whole image with no prediction (first frame, after a "
+              f"lost cube) {counts['full']}/{views}")
         if gap:
             dt, dr = np.array(gap).T
             print(f"  regions vs whole images: cube poses differ by at most {dt.max():.2e} mm / {dr.max():.2e} deg"

@@ -224,7 +224,7 @@ def test_roi_detection_gives_the_full_detection_poses(moving):
     _assert_same_poses(a, b)
     # Frame 0 is detected in full, the rest mostly in the regions; the full tracker never uses them.
     assert roi.detect_counts["full"] == len(cams) and roi.detect_counts["roi"] >= len(cams) * (cf.FRAMES - 1) // 2
-    assert full.detect_counts == {"full": len(cams) * cf.FRAMES, "roi": 0, "fallback": 0}
+    assert full.detect_counts == {"full": len(cams) * cf.FRAMES, "roi": 0, "recentred": 0, "fallback": 0}
     # The corners themselves are bit-identical to the detector's own sub-pixel refinement.
     full.reset()
     roi.reset()
@@ -265,14 +265,16 @@ def test_roi_detection_falls_back_when_a_cube_jumps(moving):
         assert pose_difference(a[3].cubes[cube.name].pose, jumped[k])[0] < 0.03, cube.name
         assert pose_difference(a[5].cubes[cube.name].pose, truth["cube_poses"][2, k])[0] < 0.03, cube.name
     assert a[4].cubes["skull_right"].pose is None
-    # Most views of frame 3 fell back to the whole image (those where the jump stayed inside the regions need not).
+    # Most views of frame 3 searched again, in regions re-centred on the motion or in the whole image
+    # (those where the jump stayed inside the regions need not).
     counts = []
     t = Tracker(cams, layout)
     for f, imgs in enumerate(frames[:4]):
         t.track_frame(f, imgs)
         counts.append(dict(t.detect_counts))
-    assert counts[3]["fallback"] - counts[2]["fallback"] >= 4
-    assert counts[3]["roi"] + counts[3]["fallback"] - counts[2]["roi"] - counts[2]["fallback"] == len(cams)
+    step = {k: counts[3][k] - counts[2][k] for k in counts[3]}
+    assert step["fallback"] + step["recentred"] >= 4 and step["full"] == 0, step
+    assert step["recentred"] >= 1 and sum(step.values()) == len(cams), step
 
 
 def test_analytic_jacobians_match_finite_differences():

@@ -177,10 +177,17 @@ class ViewPoints:
         Camera of each point, non-decreasing; all points in camera 0 when omitted.
     n : int, optional
         Number of points when ``view`` is omitted.
+    dtype : numpy dtype, optional
+        Precision of the per-point arithmetic (points given in another are
+        converted). float32 halves the memory traffic where thousands of
+        points are projected, and is exact to ~1e-4 pixel and ~3e-5 mm at
+        capture distances.
     """
 
-    def __init__(self, cams: np.ndarray, view: np.ndarray | None = None, n: int | None = None) -> None:
+    def __init__(self, cams: np.ndarray, view: np.ndarray | None = None, n: int | None = None,
+                 dtype: type = np.float64) -> None:
         cams = np.atleast_2d(np.asarray(cams, np.float64))
+        self.dtype = np.dtype(dtype)
         view = np.zeros(n, int) if view is None else np.asarray(view, int)
         if len(view) and np.any(np.diff(view) < 0):
             raise ValueError("ViewPoints: points must be grouped by camera (non-decreasing view indices)")
@@ -191,17 +198,21 @@ class ViewPoints:
                      for a, b in zip(starts, stops) if b > a]
         used = np.unique(view)
         # One camera: scalars broadcast; several: per-point values.
-        self.intrinsics = tuple(cams[used[0], 6:15]) if len(used) == 1 else tuple(cams[view, 6:15].T)
+        per_point = cams[used[:1], 6:15] if len(used) == 1 else cams[view, 6:15]
+        self.intrinsics = tuple(per_point.T.astype(self.dtype))
+        if len(used) == 1:
+            self.intrinsics = tuple(c[0] for c in self.intrinsics)
 
     def camera_points(self, rot: np.ndarray, t: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Object points ``local`` (N, 3) at rotation ``rot``, translation ``t``, in their cameras' frames.
 
         Returns the camera-frame points (N, 3) and the same without the translations, ``R_cam rot local``.
         """
-        xc, rotated = np.empty((len(local), 3)), np.empty((len(local), 3))
+        local = np.asarray(local, self.dtype)
+        xc, rotated = np.empty((len(local), 3), self.dtype), np.empty((len(local), 3), self.dtype)
         for run, r_cam, t_cam in self.runs:
-            rotated[run] = local[run] @ (r_cam @ rot).T
-            xc[run] = rotated[run] + (r_cam @ t + t_cam)
+            rotated[run] = local[run] @ (r_cam @ rot).T.astype(self.dtype)
+            xc[run] = rotated[run] + (r_cam @ t + t_cam).astype(self.dtype)
         return xc, rotated
 
     def project(self, world: np.ndarray) -> np.ndarray:
@@ -243,10 +254,11 @@ class ObjectProjection:
         hx, hy, hz = gx * iz, gy * iz, -(gx * self._x + gy * self._y) * iz
         wx, wy, wz = self._rotated[:, 0], self._rotated[:, 1], self._rotated[:, 2]
         both = np.stack([wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx, hx, hy, hz], 1)
-        out = np.empty((len(both), 6))
+        dtype = self._views.dtype
+        out = np.empty((len(both), 6), dtype)
         for run, r_cam, _ in self._views.runs:
-            out[run, :3] = both[run, :3] @ (r_cam @ self._jac_rot.T)
-            out[run, 3:] = both[run, 3:] @ r_cam
+            out[run, :3] = both[run, :3] @ (r_cam @ self._jac_rot.T).astype(dtype)
+            out[run, 3:] = both[run, 3:] @ r_cam.astype(dtype)
         return out
 
     def jacobian(self) -> np.ndarray:

@@ -122,7 +122,7 @@ class TrackOptions:
     max_refine_mm: float = 0.5
     max_refine_deg: float = 1.0
     roi: bool = True
-    roi_pad: float = 1.5
+    roi_pad: float = 1.0
     chunk_frames: int = 12
 
 
@@ -201,29 +201,34 @@ class _PhotoCost(pyceres.CostFunction):
     image samples and ``P_f`` projects onto span{colour, 1}: the
     least-squares affine colour fit is eliminated (variable projection,
     Kaufman's Jacobian). The samples of all views are read from one atlas of
-    image crops (intensity and gradients as three channels), so an
-    evaluation is one projection and one ``cv2.remap``.
+    image crops, so an evaluation is one projection and one ``cv2.remap``;
+    with the Jacobian, that remap also reads one pixel either side of each
+    sample for its image gradient (central differences of the bilinear
+    image, only where needed instead of filtering whole crops).
     """
 
     def __init__(self, views: ViewPoints, atlas: np.ndarray, place: np.ndarray, local: np.ndarray,
                  colours: np.ndarray, counts: np.ndarray, k: float) -> None:
         super().__init__()
-        self.views, self.atlas, self.local, self.k = views, atlas, local, k
+        dtype = views.dtype
+        self.views, self.atlas, self.local, self.k = views, atlas, local.astype(dtype), k
         # Per point: atlas position = image position + shift; inside the crop for lo <= . <= hi.
+        place = place.astype(dtype)
         self.shift, self.lo, self.hi = place[:, 0:2], place[:, 2:4], place[:, 4:6]
         self.counts = counts
+        self.inv_counts = (1.0 / counts).astype(dtype)
         self.starts = np.r_[0, np.cumsum(counts)[:-1]]
         # span{colour, 1} per group has the orthonormal basis {1/sqrt(n), q}, q the unit centred colours.
         centred = colours - np.repeat(np.add.reduceat(colours, self.starts) / counts, counts)
         norm = np.sqrt(np.add.reduceat(centred**2, self.starts))
-        self.q = centred / np.repeat(np.where(norm > 0, norm, 1.0), counts)
+        self.q = (centred / np.repeat(np.where(norm > 0, norm, 1.0), counts)).astype(dtype)
         self.set_num_residuals(len(local))
         self.set_parameter_block_sizes([6])
 
     def _project_out(self, x: np.ndarray) -> np.ndarray:
         """``(I - P_f) x`` per group, for samples (N,) or Jacobian columns (N, k)."""
-        q = self.q if x.ndim == 1 else self.q[:, None]
-        mean = np.add.reduceat(x, self.starts, axis=0) / (self.counts if x.ndim == 1 else self.counts[:, None])
+        q, inv = (self.q, self.inv_counts) if x.ndim == 1 else (self.q[:, None], self.inv_counts[:, None])
+        mean = np.add.reduceat(x, self.starts, axis=0) * inv
         along = np.add.reduceat(q * x, self.starts, axis=0)
         return x - np.repeat(mean, self.counts, axis=0) - q * np.repeat(along, self.counts, axis=0)
 
@@ -233,12 +238,15 @@ class _PhotoCost(pyceres.CostFunction):
         c = proj.uv + self.shift
         ok = (c >= self.lo) & (c <= self.hi)
         inside = ok[:, 0] & ok[:, 1]
-        m = c.astype(np.float32).reshape(-1, 1, 2)
-        v = cv2.remap(self.atlas, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)
-        s = np.where(inside, v[:, 0], 0.0)
+        m = c.astype(np.float32)
+        if jacobian:
+            m = m[None] + _GRADIENT_TAPS  # the sample, then one pixel left, right, up, down
+        v = _bilinear(self.atlas, m.reshape(-1, 2)).reshape(-1, len(c))
+        s = np.where(inside, v[0], 0.0)
         if not jacobian:
             return s, None, inside
-        return s, proj.pull(v[:, 1:] * inside[:, None]), inside
+        gradient = 0.5 * np.stack([v[2] - v[1], v[4] - v[3]], 1) * inside[:, None]
+        return s, proj.pull(gradient), inside
 
     def Evaluate(self, parameters, residuals, jacobians) -> bool:
         want = jacobians is not None and jacobians[0] is not None
@@ -253,6 +261,8 @@ class _PhotoCost(pyceres.CostFunction):
         return True
 
 
+#: Offsets of the photometric reads, pixels: the sample and its neighbours for central differences.
+_GRADIENT_TAPS = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], np.float32)[:, None, :]
 #: A tag seen in the previous frame facing a camera at least this much (cosine of the viewing angle) is
 #: expected in that camera's regions of interest; when it is missing the view is detected again in full.
 _EXPECT_COS = 0.5
@@ -262,6 +272,8 @@ _KEEP_PREVIOUS_PX = 3.0
 #: Expected tag colours are recomputed when the pulled-back point spread moved this far (relative,
 #: Frobenius) from the one they were computed for.
 _COLOUR_REUSE = 0.1
+#: A photometric sample is an edge sample when its tag colour, blurred by 0.25 mm, lies between this and
+#: 1 - this: within ~0.3 mm of a black/white edge, where the image gradient carries the pose.
 _EDGE_BAND = 0.1
 #: A corner pose this close to the previous frame's refined pose (a few times the corner poses'
 #: frame-to-frame jitter) means the cube has not moved: its photometric refinement starts there.
@@ -336,9 +348,10 @@ class Tracker:
         self._previous: dict[str, np.ndarray] = {}
         # Tags each camera saw in the previous frame (None: no previous frame).
         self._seen: dict[int, set[int]] | None = None
-        #: Views detected on the whole image ("full": no prediction), in predicted regions ("roi"), or
-        #: on the whole image after the regions missed or may have cut off a tag ("fallback").
-        self.detect_counts = {"full": 0, "roi": 0, "fallback": 0}
+        #: Views detected on the whole image ("full": no prediction), in predicted regions ("roi"), in
+        #: regions re-centred on the cubes' motion ("recentred"), or on the whole image after the regions
+        #: missed or may have cut off a tag ("fallback").
+        self.detect_counts = {"full": 0, "roi": 0, "recentred": 0, "fallback": 0}
 
     def reset(self) -> None:
         """Forget the previous frame (before a frame that does not follow the last one tracked)."""
@@ -353,9 +366,12 @@ class Tracker:
         When every cube was tracked in the previous frame (and ``TrackOptions.roi``),
         each view is searched only around the cubes' previous poses, and
         falls back to the whole image when the regions may have missed a tag
-        (``_detect_roi``). The first frame, the frame after ``reset`` and any
-        frame after a cube was lost use the whole images; so does every view
-        with ``roi=False``. ``detect_counts`` tallies the three cases.
+        (``_detect_roi``) — unless the cubes' tags were all found but moved
+        too far for their regions, then it first searches once more in
+        regions re-centred by that motion. The first frame, the frame after
+        ``reset`` and any frame after a cube was lost use the whole images; so
+        does every view with ``roi=False``. ``detect_counts`` tallies the four
+        cases.
         """
         predict = (self.options.roi and self._seen is not None
                    and all(c.name in self._previous for c in self.layout.cubes))
@@ -365,12 +381,17 @@ class Tracker:
             img = images.get(cam.name)
             if img is None:
                 continue
-            tags = self._detect_roi(ci, img) if predict else None
+            tags, moved = self._detect_roi(ci, img) if predict else (None, None)
+            if tags is None and moved:
+                # The cubes moved farther than the regions allow: once more around where they were found.
+                tags, _ = self._detect_roi(ci, img, moved)
+                if tags is not None:
+                    self.detect_counts["recentred"] += 1
+            elif tags is not None:
+                self.detect_counts["roi"] += 1
             if tags is None:
                 self.detect_counts["fallback" if predict else "full"] += 1
                 tags = self._detect_full(img)
-            else:
-                self.detect_counts["roi"] += 1
             seen[ci] = {t for t, _ in tags}
             for tag, c in tags:
                 cube, _ = self.tag_index[tag]
@@ -386,8 +407,9 @@ class Tracker:
             return []
         return [(int(t), c.reshape(4, 2)) for c, t in zip(corners, ids.ravel()) if int(t) in self.tag_index]
 
-    def _predicted_boxes(self, ci: int, shape: tuple[int, int]) -> tuple[dict[int, np.ndarray], list[np.ndarray]]:
-        """Where the cubes should be in camera ``ci``, from their previous poses.
+    def _predicted_boxes(self, ci: int, shape: tuple[int, int], shift: dict[int, np.ndarray] | None = None
+                         ) -> tuple[dict[int, np.ndarray], list[np.ndarray]]:
+        """Where the cubes should be in camera ``ci``, from their previous poses (moved by ``shift``, pixels).
 
         Returns
         -------
@@ -404,7 +426,7 @@ class Tracker:
             world = self._cube_box @ T[:3, :3].T + T[:3, 3]
             if np.any(world @ cam.R[2] + cam.t[2] <= 1.0):
                 continue  # (partly) behind the camera
-            uv = project_points(world, self.blocks[ci])
+            uv = project_points(world, self.blocks[ci]) + (shift or {}).get(k, 0.0)
             box = np.r_[uv.min(0), uv.max(0)]
             cubes[k] = box
             pad = self.options.roi_pad * float((box[2:] - box[:2]).max())
@@ -426,8 +448,13 @@ class Tracker:
                     break
         return cubes, regions
 
-    def _detect_roi(self, ci: int, img: np.ndarray) -> list[tuple[int, np.ndarray]] | None:
-        """Tags of view ``ci`` from its predicted regions, or None when the view needs full-image detection.
+    def _detect_roi(self, ci: int, img: np.ndarray, shift: dict[int, np.ndarray] | None = None
+                    ) -> tuple[list[tuple[int, np.ndarray]] | None, dict[int, np.ndarray] | None]:
+        """Tags of view ``ci`` from its predicted regions (cube boxes moved by ``shift``, pixels).
+
+        Returns the tags, or None when the view needs another search, with
+        then the motion of every cube found (median of its corners' image
+        motion) when only that motion made the regions unsafe (None otherwise).
 
         Inside a region the tags and corners are those of full-image detection
         (the detector's thresholds are local; the corners are refined on the
@@ -447,7 +474,8 @@ class Tracker:
         the whole cube inside its region.
         """
         h, w = img.shape[:2]
-        cubes, regions = self._predicted_boxes(ci, (h, w))
+        shift = shift or {}
+        cubes, regions = self._predicted_boxes(ci, (h, w), shift)
         out, where = [], {}
         for r, (x0, y0, x1, y1) in enumerate(b.astype(int) for b in regions):
             # The detector's perimeter limits are fractions of the image's larger side: rescaled so a
@@ -467,23 +495,26 @@ class Tracker:
         by_cube: dict[int, list[int]] = {}
         for n, (t, _) in enumerate(out):
             by_cube.setdefault(self.tag_index[t][0], []).append(n)
+        motion, outside = {}, False
         for k, items in by_cube.items():
             if k not in cubes or len({where[n] for n in items}) > 1:
-                return None  # found where no box was predicted, or split over regions
+                return None, None  # found where no box was predicted, or split over regions
             T = matrix_from_block(self._previous[self.layout.cubes[k].name])
             found = np.concatenate([out[n][1] for n in items])
             local = np.concatenate([self.tag_corners[out[n][0]] for n in items])
-            moved = found - project_points(local @ T[:3, :3].T + T[:3, 3], self.blocks[ci])
+            moved = found - project_points(local @ T[:3, :3].T + T[:3, 3], self.blocks[ci]) - shift.get(k, 0.0)
+            motion[k] = shift.get(k, 0.0) + np.median(moved, axis=0)
             box = cubes[k]
             slack = 0.25 * float((box[2:] - box[:2]).max()) + _ROI_EDGE_PX
             lo, hi = box[:2] + moved.min(0) - slack, box[2:] + moved.max(0) + slack
             x0, y0, x1, y1 = regions[where[items[0]]]
-            if ((x0 > 0 and lo[0] < x0) or (y0 > 0 and lo[1] < y0)
-                    or (x1 < w and hi[0] > x1) or (y1 < h and hi[1] > y1)):
-                return None  # the cube may reach out of its region
+            outside |= bool((x0 > 0 and lo[0] < x0) or (y0 > 0 and lo[1] < y0)
+                            or (x1 < w and hi[0] > x1) or (y1 < h and hi[1] > y1))
         if any(self.tag_index[t][0] not in by_cube for t in self._expected(ci)):
-            return None  # a cube seen clearly in the previous frame has no tag here: it may have jumped out
-        return out
+            return None, None  # a cube seen clearly in the previous frame has no tag here: it may have jumped out
+        if outside:
+            return None, motion  # a cube may reach out of its region
+        return out, None
 
     def _expected(self, ci: int) -> set[int]:
         """Tags camera ``ci`` saw in the previous frame that face it clearly at their cube's previous pose.
@@ -577,7 +608,8 @@ class Tracker:
             problem = pyceres.Problem()
             local, uv, views = self._corner_points(used)
             problem.add_residual_block(_CornerCost(views, local, uv, self.options.huber_px), None, [pose])
-            _solve(problem, 50, 1e-9, 1e-8)  # steps below ~1e-6 mm stop it
+            # Steps below ~1e-5 mm stop it: far below the corners' noise, and refined photometrically.
+            _solve(problem, 50, 1e-6, 1e-7)
             err = self._corner_errors(pose, used).reshape(-1, 4)
             bad = err.max(1) > self.options.reject_px
             if attempt or not bad.any() or bad.all():
@@ -605,8 +637,9 @@ class Tracker:
             place.append(np.broadcast_to(places[ci], (len(local), 6)))
         if not pts:
             return None
-        return _PhotoCost(ViewPoints(self._blocks, np.concatenate(view)), atlas, np.concatenate(place),
-                          np.concatenate(pts), np.concatenate(cols), np.array(counts), self.options.huber_grey)
+        return _PhotoCost(ViewPoints(self._blocks, np.concatenate(view), dtype=np.float32), atlas,
+                          np.concatenate(place), np.concatenate(pts), np.concatenate(cols), np.array(counts),
+                          self.options.huber_grey)
 
     def _colours(self, ci: int, T: np.ndarray, tag: int) -> np.ndarray:
         """Expected grey levels of a tag's samples in camera ``ci`` with the cube at ``T``.
@@ -676,40 +709,38 @@ class Tracker:
         return x, float(np.sqrt(2.0 * summary.final_cost / max(cost.num_residuals(), 1)))
 
     def _prepare(self, images: dict[str, np.ndarray | None], found: dict) -> dict[int, tuple]:
-        """Per cube, an atlas of float crops around its tags in every view, with their gradients.
+        """Per cube, an atlas of float crops around its tags in every view.
 
         Returns
         -------
         dict of cube index -> (atlas, places)
-            ``atlas`` (H, W, 3) float32 stacks the crops (intensity, x and y
-            gradient); ``places[ci]`` is ``[shift (2), lo (2), hi (2)]``: a
-            pixel ``p`` of camera ``ci`` is at ``p + shift`` in the atlas, inside
-            its crop for ``lo <= p + shift <= hi`` (one pixel in from the edge,
-            so bilinear samples never read a neighbouring crop).
+            ``atlas`` (H, W) float32 stacks the crops; ``places[ci]`` is
+            ``[shift (2), lo (2), hi (2)]``: a pixel ``p`` of camera ``ci`` is
+            at ``p + shift`` in the atlas, inside its crop for
+            ``lo <= p + shift <= hi`` (two pixels in from the edge, so bilinear
+            reads and their gradient neighbours never reach another crop).
         """
         prepared = {}
         for k, obs in found.items():
             by_cam: dict[int, list[np.ndarray]] = {}
             for ci, _, uv in obs:
                 by_cam.setdefault(ci, []).append(uv)
-            crops, places, row = [], {}, 0
+            boxes, row = [], 0
             for ci, corners in by_cam.items():
-                img = images[self.cameras[ci].name]
+                h, w = images[self.cameras[ci].name].shape
                 pts = np.concatenate(corners)
                 lo, hi = pts.min(0), pts.max(0)
                 # Samples reach a little past the tags (into the white border).
                 margin = 0.3 * (hi - lo).max() + 8.0
                 x0, y0 = np.maximum(np.floor(lo - margin), 0).astype(int)
-                x1, y1 = np.minimum(np.ceil(hi + margin), [img.shape[1], img.shape[0]]).astype(int)
-                crop = img[y0:y1, x0:x1].astype(np.float32)
-                gx = cv2.Sobel(crop, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-                gy = cv2.Sobel(crop, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-                crops.append((row, cv2.merge([crop, gx, gy])))
-                places[ci] = np.array([-x0, row - y0, 1.0, row + 1.0, x1 - x0 - 2.0, row + y1 - y0 - 2.0])
+                x1, y1 = np.minimum(np.ceil(hi + margin), [w, h]).astype(int)
+                boxes.append((ci, row, x0, y0, x1, y1))
                 row += y1 - y0
-            atlas = np.zeros((row, max(c.shape[1] for _, c in crops), 3), np.float32)
-            for r, c in crops:
-                atlas[r : r + c.shape[0], : c.shape[1]] = c
+            atlas = np.zeros((row, max(b[4] - b[2] for b in boxes)), np.float32)
+            places = {}
+            for ci, r, x0, y0, x1, y1 in boxes:
+                atlas[r : r + y1 - y0, : x1 - x0] = images[self.cameras[ci].name][y0:y1, x0:x1]
+                places[ci] = np.array([-x0, r - y0, 2.0, r + 2.0, x1 - x0 - 3.0, r + y1 - y0 - 3.0])
             prepared[k] = (atlas, places)
         return prepared
 
@@ -779,6 +810,16 @@ def _face_corners(layout: CubeLayout, face: str) -> np.ndarray:
     return face_corners(face, layout.cube_size_mm, layout.tag_size_mm)
 
 
+def _bilinear(image: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Bilinear reads (M,) of a float32 image at pixel positions (M, 2) (``cv2.remap``, edges replicated)."""
+    # cv2.remap takes maps of fewer than 2^15 rows and columns: the points go in rows of 4096.
+    n = len(points)
+    grid = np.zeros((-(-n // 4096) * 4096, 2), np.float32)
+    grid[:n] = points
+    out = cv2.remap(image, grid.reshape(-1, 4096, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1)[:n]
+
+
 def _blurred_colours(texture: np.ndarray, ppm: float, face_mm: np.ndarray, cov_mm: np.ndarray) -> np.ndarray:
     """The face texture seen through a Gaussian point spread, sampled at ``face_mm``.
 
@@ -820,8 +861,7 @@ def _blurred_colours(texture: np.ndarray, ppm: float, face_mm: np.ndarray, cov_m
     k, w = taps(b)
     p = face_mm * ppm - 0.5
     at = (p[:, None, :] + k[None, :, None] * np.array([shear, 1.0])).astype(np.float32)
-    reads = cv2.remap(rows, at, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return reads.astype(np.float64) @ w
+    return _bilinear(rows, at.reshape(-1, 2)).reshape(len(p), -1).astype(np.float64) @ w
 
 
 def _face_samples(layout: CubeLayout, face: str, tag: int, step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -829,9 +869,9 @@ def _face_samples(layout: CubeLayout, face: str, tag: int, step: float) -> tuple
 
     The grid covers the tag and half of its white border (the cube's edges,
     where a neighbouring face or another cube may show, are left out). Only
-    samples within about half a millimetre of a black/white edge carry pose
-    information; they are all kept, and one in four of the rest, which only
-    anchor the per-face gain and bias.
+    samples near a black/white edge carry pose information; those within
+    ~0.3 mm (``_EDGE_BAND``) are all kept, and one in four of the rest, which
+    only anchor the per-face gain and bias.
 
     Returns
     -------
