@@ -557,7 +557,12 @@ class Tracker:
 
         Returns the block ``[rvec, t]``.
         """
-        if previous is not None and np.median(self._corner_errors(previous, obs)) <= _KEEP_PREVIOUS_PX:
+        corners_local, corners_uv, views = self._corner_points(obs)
+
+        def median_error(p: np.ndarray) -> float:
+            return float(np.median(np.linalg.norm(project_object(p, corners_local, views).uv - corners_uv, axis=1)))
+
+        if previous is not None and median_error(previous) <= _KEEP_PREVIOUS_PX:
             return previous.copy()
         by_cam: dict[int, list] = {}
         for ci, tag, uv in obs:
@@ -575,12 +580,7 @@ class Tracker:
             for r, t in zip(rvecs[:n], tvecs[:n]):
                 T = np.linalg.inv(_extrinsic(cam)) @ matrix_from_block(np.r_[r.ravel(), t.ravel()])
                 candidates.append(pose_block(T))
-        return min(candidates, key=lambda p: np.median(self._corner_errors(p, obs)))
-
-    def _corner_errors(self, pose: np.ndarray, obs) -> np.ndarray:
-        """Reprojection distance of every corner of ``obs``, in their order, shape (4 len(obs),)."""
-        local, uv, views = self._corner_points(obs)
-        return np.linalg.norm(project_object(pose, local, views).uv - uv, axis=1)
+        return min(candidates, key=median_error)
 
     def corner_pose(self, obs: list[tuple[int, int, np.ndarray]],
                     previous: np.ndarray | None = None) -> tuple[np.ndarray, list, float]:
@@ -610,12 +610,11 @@ class Tracker:
             problem.add_residual_block(_CornerCost(views, local, uv, self.options.huber_px), None, [pose])
             # Steps below ~1e-5 mm stop it: far below the corners' noise, and refined photometrically.
             _solve(problem, 50, 1e-6, 1e-7)
-            err = self._corner_errors(pose, used).reshape(-1, 4)
-            bad = err.max(1) > self.options.reject_px
+            err = np.linalg.norm(project_object(pose, local, views).uv - uv, axis=1)
+            bad = err.reshape(-1, 4).max(1) > self.options.reject_px
             if attempt or not bad.any() or bad.all():
                 break
             used = [o for o, b in zip(used, bad) if not b]
-        err = self._corner_errors(pose, used)
         return pose, used, float(np.sqrt(np.mean(err**2)))
 
     # -- photometric refinement -----------------------------------------------
