@@ -230,7 +230,7 @@ class ObjectProjection:
     tensors (the chain is contracted from the image side, point by point).
     """
 
-    def __init__(self, pose: np.ndarray, local: np.ndarray, views: ViewPoints) -> None:
+    def __init__(self, pose: np.ndarray, local: np.ndarray, views: ViewPoints, derivatives: bool = True) -> None:
         rot, d_rot = cv2.Rodrigues(np.asarray(pose[:3], np.float64))
         # d (rot l) / d r_k = [j_k]x rot l for every l, with j_k = vee(dR_k rot^T): the rotation vector's
         # Jacobian, read off cv2.Rodrigues' derivative. Then g . d (rot l) / d r = ((rot l) x g) . j.
@@ -240,40 +240,47 @@ class ObjectProjection:
         xc, self._rotated = views.camera_points(rot, np.asarray(pose[3:6], np.float64), local)
         self._iz = 1.0 / xc[:, 2]
         x, y = xc[:, 0] * self._iz, xc[:, 1] * self._iz
-        self.uv, (self._duu, self._duv, self._dvu, self._dvv) = _distort(x, y, views.intrinsics, True)
+        # Without derivatives only ``uv`` is there (pull and jacobian need them).
+        self.uv, (self._duu, self._duv, self._dvu, self._dvv) = _distort(x, y, views.intrinsics, derivatives)
         self._x, self._y = x, y
 
     def pull(self, gradient: np.ndarray) -> np.ndarray:
         """``gradient @ d uv / d pose`` (N, 6) for image gradients (N, 2); pose = [rvec, t] as in pose_block."""
         gu, gv = gradient[:, 0], gradient[:, 1]
-        gx = gu * self._duu + gv * self._dvu
-        gy = gu * self._duv + gv * self._dvv
-        iz = self._iz
-        # The gradient by the camera-frame point, and (R_cam rot l) x it: both taken back to the world
-        # by R_cam (cross products commute with rotations).
-        hx, hy, hz = gx * iz, gy * iz, -(gx * self._x + gy * self._y) * iz
-        wx, wy, wz = self._rotated[:, 0], self._rotated[:, 1], self._rotated[:, 2]
-        both = np.stack([wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx, hx, hy, hz], 1)
-        dtype = self._views.dtype
-        out = np.empty((len(both), 6), dtype)
-        for run, r_cam, _ in self._views.runs:
-            out[run, :3] = both[run, :3] @ (r_cam @ self._jac_rot.T).astype(dtype)
-            out[run, 3:] = both[run, 3:] @ r_cam.astype(dtype)
-        return out
+        gx, gy = gu * self._duu + gv * self._dvu, gu * self._duv + gv * self._dvv
+        return self._pull(gx[:, None], gy[:, None])[:, 0]
 
     def jacobian(self) -> np.ndarray:
         """``d uv / d pose``, shape (N, 2, 6)."""
-        n = len(self.uv)
-        return np.stack([self.pull(np.broadcast_to(g, (n, 2))) for g in np.eye(2)], 1)
+        return self._pull(np.stack([self._duu, self._dvu], 1), np.stack([self._duv, self._dvv], 1))
+
+    def _pull(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+        """(N, m, 6) for m gradients per point by the normalised image point, ``gx``, ``gy`` (N, m)."""
+        iz, x, y = self._iz[:, None], self._x[:, None], self._y[:, None]
+        # The gradient by the camera-frame point, and (R_cam rot l) x it: both taken back to the world
+        # by R_cam (cross products commute with rotations).
+        hx, hy, hz = gx * iz, gy * iz, -(gx * x + gy * y) * iz
+        wx, wy, wz = (self._rotated[:, i : i + 1] for i in range(3))
+        both = np.stack([wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx, hx, hy, hz], 2)
+        dtype = self._views.dtype
+        out = np.empty(both.shape, dtype)
+        for run, r_cam, _ in self._views.runs:
+            # As 2-D (rows, 6) views: one matrix product per camera, not one per point.
+            src, dst = both[run].reshape(-1, 6), out[run].reshape(-1, 6)
+            dst[:, :3] = src[:, :3] @ (r_cam @ self._jac_rot.T).astype(dtype)
+            dst[:, 3:] = src[:, 3:] @ r_cam.astype(dtype)
+        return out
 
 
-def project_object(pose: np.ndarray, local: np.ndarray, cam: np.ndarray | ViewPoints) -> ObjectProjection:
+def project_object(pose: np.ndarray, local: np.ndarray, cam: np.ndarray | ViewPoints,
+                   derivatives: bool = True) -> ObjectProjection:
     """:class:`ObjectProjection` of points ``local`` (N, 3) of an object at ``pose`` through ``cam``.
 
-    ``cam`` is one camera block (15,) or a :class:`ViewPoints` naming each point's camera.
+    ``cam`` is one camera block (15,) or a :class:`ViewPoints` naming each point's camera;
+    ``derivatives=False`` when only the image points are wanted.
     """
     views = cam if isinstance(cam, ViewPoints) else ViewPoints(cam, n=len(local))
-    return ObjectProjection(pose, local, views)
+    return ObjectProjection(pose, local, views, derivatives)
 
 
 def object_point_jacobian(pose: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

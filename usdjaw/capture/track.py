@@ -184,8 +184,9 @@ class _CornerCost(pyceres.CostFunction):
         self.set_parameter_block_sizes([6])
 
     def Evaluate(self, parameters, residuals, jacobians) -> bool:
-        proj = project_object(parameters[0], self.local, self.views)
-        if jacobians is None or jacobians[0] is None:
+        want = jacobians is not None and jacobians[0] is not None
+        proj = project_object(parameters[0], self.local, self.views, want)
+        if not want:
             residuals[:] = robustify(proj.uv - self.observed, None, self.k)[0].ravel()
             return True
         e, J = robustify(proj.uv - self.observed, proj.jacobian(), self.k)
@@ -234,7 +235,7 @@ class _PhotoCost(pyceres.CostFunction):
 
     def samples(self, pose: np.ndarray, jacobian: bool):
         """Image samples (N,), their derivative by the pose (N, 6) or None, and which are inside their crop."""
-        proj = project_object(pose, self.local, self.views)
+        proj = project_object(pose, self.local, self.views, jacobian)
         c = proj.uv + self.shift
         ok = (c >= self.lo) & (c <= self.hi)
         inside = ok[:, 0] & ok[:, 1]
@@ -560,7 +561,8 @@ class Tracker:
         corners_local, corners_uv, views = self._corner_points(obs)
 
         def median_error(p: np.ndarray) -> float:
-            return float(np.median(np.linalg.norm(project_object(p, corners_local, views).uv - corners_uv, axis=1)))
+            uv_p = project_object(p, corners_local, views, False).uv
+            return float(np.median(np.linalg.norm(uv_p - corners_uv, axis=1)))
 
         if previous is not None and median_error(previous) <= _KEEP_PREVIOUS_PX:
             return previous.copy()
@@ -610,7 +612,7 @@ class Tracker:
             problem.add_residual_block(_CornerCost(views, local, uv, self.options.huber_px), None, [pose])
             # Steps below ~1e-5 mm stop it: far below the corners' noise, and refined photometrically.
             _solve(problem, 50, 1e-6, 1e-7)
-            err = np.linalg.norm(project_object(pose, local, views).uv - uv, axis=1)
+            err = np.linalg.norm(project_object(pose, local, views, False).uv - uv, axis=1)
             bad = err.reshape(-1, 4).max(1) > self.options.reject_px
             if attempt or not bad.any() or bad.all():
                 break
