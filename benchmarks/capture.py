@@ -12,7 +12,9 @@ Renders ``--frames`` frames of the synthetic subject (frame 0 neutral), then
   each way was used, and how far apart the two runs' cube poses are;
 * the whole pipeline (image reading included) in one process and over a
   ``--workers`` process pool, wall clock per frame, and the one-process figure
-  less the separately measured PNG reading time (labelled as such);
+  less the separately measured PNG reading time (labelled as such); the pool
+  shares out chunks of ``TrackOptions.chunk_frames`` (12) frames, so it needs
+  at least 12 frames per worker to keep them all busy;
 * cube pose and jaw vertex errors against the ground truth.
 
 With ``--calibration`` it also renders ``--views`` ChArUco views and reports
@@ -22,7 +24,7 @@ Targets (issue 6): pipeline <= 0.5 s per frame on 2 cores with 2 workers and
 <= 1.5x bare detection; cube errors <= 0.02 mm / 0.02 deg; jaw <= 0.03 mm;
 calibration RMS <= 0.2 px, centres <= 0.1 mm, orientations <= 0.02 deg.
 
-    python benchmarks/capture.py [--frames 8] [--workers 2] [--calibration] [--views 64]
+    python benchmarks/capture.py [--frames 24] [--workers 2] [--calibration] [--views 64]
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ def main() -> None:
     from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=24)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--calibration", action="store_true")

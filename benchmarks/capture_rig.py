@@ -20,12 +20,12 @@ tracked-vs-true jaw error of the corpus, both rigs' take errors, their
 difference, the mean distance between the two rigs' poses, and run times.
 
 The defaults, 1200 frames (50 s of capture) at 960x600 (the tests' image
-size), took 12 min on 2 busy cores (render 213 s, tracking 518 s with 2
-workers) and gave +0.005 mm. 600 frames (9 min) gave +0.020 mm, right at the
-target: the few take frames that differ most (up to 1 mm) lie in gaps of so
-short a corpus (no corpus chin within 3 mm), where the 96-centre maps of the
-two corpora interpolate differently; the tracked poses themselves are within
-0.014 mm of the truth at either length.
+size), took 5 min on 2 cores (render 201 s, tracking 101 s with 2 workers)
+and gave +0.0035 mm (tracked corpus 0.0137 mm from the truth). 600 frames
+gave +0.020 mm with an earlier tracker, right at the target: the few take
+frames that differ most (up to 1 mm) lie in gaps of so short a corpus (no
+corpus chin within 3 mm), where the 96-centre maps of the two corpora
+interpolate differently.
 
     python benchmarks/capture_rig.py [--frames 1200] [--scale 0.5] [--views 40] [--workers 2] [--seed 0] [--out DIR]
 """

@@ -3,20 +3,24 @@
 Per frame and cube:
 
 1. ArUco tags in every view (``cv2.aruco.ArucoDetector``, sub-pixel corners);
-   after the first frame only in regions around the cubes' previous poses,
-   with the whole image searched again in a view whenever the regions may
-   have missed a tag (``Tracker.detect``).
-2. An initial pose from single-view PnP candidates, then one least-squares pose
-   over all of the cube's tag corners in all views (Ceres, per-corner Huber
-   loss, analytic Jacobians); tags that still disagree are dropped and the pose
-   re-solved.
-3. Photometric refinement (Eq. 4): points sampled densely on the cube's tags
-   with their expected colours are projected into every view that saw the tag,
-   and the image samples are matched. Unknown per-face, per-view gain and bias
-   (lighting, vignetting) are eliminated in closed form (variable projection),
-   so only the six pose parameters are solved. It starts from whichever of the
-   frame's corner pose and the previous frame's refined pose matches the
-   images better.
+   after the first frame only in regions around the cubes' previous poses
+   (re-centred once on the cubes' motion when they moved too far), with the
+   whole image searched again in a view whenever the regions may have missed
+   a tag (``Tracker.detect``).
+2. A start pose (the previous frame's when the corners still fit it, else
+   the best single-view PnP candidate), then one least-squares pose over all
+   of the cube's tag corners in all views (Ceres, one residual block per
+   cube, per-corner Huber loss, analytic Jacobians); tags that still disagree
+   are dropped and the pose re-solved.
+3. Photometric refinement (Eq. 4): points sampled on the cube's tags near
+   their black/white edges, with their expected colours (the tag texture
+   blurred by the optics' spread pulled back onto the face), are projected
+   into every view that saw the tag, and the image samples are matched.
+   Unknown per-face, per-view gain and bias (lighting, vignetting) are
+   eliminated in closed form (variable projection), so only the six pose
+   parameters are solved, in one residual block per cube over all views. It
+   starts from the previous frame's refined pose when the cube has not moved
+   (the corner pose is within its own noise of it), else from the corner pose.
 
 Bones (paper §4.4): at the neutral frame the offsets ``O_c = M^-1 C_c`` of
 every cube are measured, with ``M`` the skull's world pose at that frame (from
