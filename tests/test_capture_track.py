@@ -164,6 +164,39 @@ def test_results_do_not_depend_on_the_worker_count(moving, tracked):
         track(paths["images"], cams, layout, 0, options=TrackOptions(chunk_frames=0))
 
 
+def test_ctrl_c_stops_the_workers_and_writes_nothing(moving, tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the process group) during a pooled track: exit 130 at once, no output."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    paths, cams, _, _ = moving
+    images = tmp_path / "images"
+    for cam in cams:  # a long take from the few rendered frames
+        for f in range(40 * cf.FRAMES):
+            dest = image_path(images, cam.name, f)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.symlink_to(image_path(paths["images"], cam.name, f % cf.FRAMES).resolve())
+    out = tmp_path / "corpus.npz"
+    cmd = [sys.executable, "-m", "usdjaw.cli.main", "capture", "track", str(images), "--cameras", str(paths["cameras"]),
+           "--cubes", str(paths["cubes"]), "--neutral", "0", "-o", str(out), "--workers", "2"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    seen = ""
+    while f"| {TrackOptions().chunk_frames}/" not in seen:  # a first chunk is done: the workers are busy
+        seen += proc.stderr.read(1)
+        assert proc.poll() is None, seen
+    os.killpg(proc.pid, signal.SIGINT)
+    t = time.perf_counter()
+    err = seen + proc.stderr.read()
+    assert proc.wait(timeout=60) == 130, err
+    assert time.perf_counter() - t < 5.0  # the workers were stopped, not left to finish their chunks
+    assert "interrupted; no output was written" in err and "Traceback" not in err and "SIGTERM" not in err
+    assert not out.exists() and not (tmp_path / "corpus_quality.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["images"]
+
+
 def test_motion_blur_is_tracked_or_reported(moving, tmp_path):
     """Jaw cubes sweeping during the exposure: a pose near mid-exposure, or a reported untrusted cube."""
     paths, cams, layout, truth = moving

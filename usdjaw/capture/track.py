@@ -36,8 +36,8 @@ from __future__ import annotations
 import csv
 import multiprocessing as mp
 import os
+import signal
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -911,6 +911,14 @@ def _init_worker(cameras, layout, options, index) -> None:
     _WORKER["index"] = index
 
 
+def _init_pool_worker(cameras, layout, options, index) -> None:
+    # A terminal's Ctrl-C reaches the whole process group: the parent alone handles it, and ends the
+    # workers with SIGTERM, which pyceres' glog would otherwise answer with a stack trace on stderr.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _init_worker(cameras, layout, options, index)
+
+
 def _run_chunk(frames: list[int]) -> list[FrameResult]:
     tracker: Tracker = _WORKER["tracker"]
     index = _WORKER["index"]
@@ -1025,10 +1033,10 @@ def track(
             results.extend(_run_chunk(c))
             bar.update(len(c))
     else:
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(cameras, layout, options, index)) as pool:
-            for res in pool.map(_run_chunk, chunks):
+        # Leaving the block terminates the workers, so a Ctrl-C stops them at once instead of letting
+        # them finish the queued chunks.
+        with mp.get_context("spawn").Pool(workers, _init_pool_worker, (cameras, layout, options, index)) as pool:
+            for res in pool.imap(_run_chunk, chunks):
                 results.extend(res)
                 bar.update(len(res))
     bar.close()
