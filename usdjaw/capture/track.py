@@ -906,7 +906,6 @@ _WORKER: dict = {}
 
 
 def _init_worker(cameras, layout, options, index) -> None:
-    cv2.setNumThreads(1)
     _WORKER["tracker"] = Tracker(cameras, layout, options)
     _WORKER["index"] = index
 
@@ -916,6 +915,9 @@ def _init_pool_worker(cameras, layout, options, index) -> None:
     # workers with SIGTERM, which pyceres' glog would otherwise answer with a stack trace on stderr.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # The processes share the cores; OpenCV's own threads would only compete with them. (Not done in
+    # process with one worker: that would leave the caller's OpenCV single-threaded.)
+    cv2.setNumThreads(1)
     _init_worker(cameras, layout, options, index)
 
 
