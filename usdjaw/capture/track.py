@@ -238,7 +238,7 @@ class _PhotoCost(pyceres.CostFunction):
         return x - np.repeat(mean, self.counts, axis=0) - q * np.repeat(along, self.counts, axis=0)
 
     def samples(self, pose: np.ndarray, jacobian: bool):
-        """Image samples (N,), their derivative by the pose (N, 6) or None, and which are inside their crop."""
+        """Image samples (N,) and their derivative by the pose (N, 6) or None; 0 outside the crops."""
         proj = project_object(pose, self.local, self.views, jacobian)
         c = proj.uv + self.shift
         ok = (c >= self.lo) & (c <= self.hi)
@@ -249,13 +249,13 @@ class _PhotoCost(pyceres.CostFunction):
         v = _bilinear(self.atlas, m.reshape(-1, 2)).reshape(-1, len(c))
         s = np.where(inside, v[0], 0.0)
         if not jacobian:
-            return s, None, inside
+            return s, None
         gradient = 0.5 * np.stack([v[2] - v[1], v[4] - v[3]], 1) * inside[:, None]
-        return s, proj.pull(gradient), inside
+        return s, proj.pull(gradient)
 
     def Evaluate(self, parameters, residuals, jacobians) -> bool:
         want = jacobians is not None and jacobians[0] is not None
-        s, J, _ = self.samples(parameters[0], want)
+        s, J = self.samples(parameters[0], want)
         r = self._project_out(s)
         if not want:
             residuals[:] = robustify(r[:, None], None, self.k)[0].ravel()
