@@ -369,3 +369,48 @@ def test_analytic_jacobians_match_finite_differences():
     assert (s > 1).any() and (s <= 1).any()
     num = np.stack([(resid(x + h * v) - resid(x - h * v)) / (2 * h) for v in np.eye(3)], axis=2)
     np.testing.assert_allclose(J, num, atol=1e-6)
+
+
+def test_expected_colours_match_a_full_anisotropic_blur():
+    """The separable sheared blur equals a 2-D Gaussian filter of the texture (finely sampled reference)."""
+    from usdjaw.capture.render import TEXTURE_PPM, face_texture
+    from usdjaw.capture.track import _blurred_colours
+
+    layout = cf.renderer().layout
+    tag = next(iter(layout.cubes[0].faces.values()))
+    fine = face_texture(layout, tag, max(TEXTURE_PPM))
+    rng = np.random.default_rng(7)
+    face_mm = rng.uniform(0.5, layout.cube_size_mm - 0.5, (3000, 2))
+
+    def reference(cov):  # direct 2-D filter at 48 texels per mm, kernel out to 4 sigma
+        ppm = max(TEXTURE_PPM)
+        c = cov * ppm**2
+        r = int(np.ceil(4.0 * np.sqrt(np.linalg.eigvalsh(c).max())))
+        y, x = np.mgrid[-r : r + 1, -r : r + 1].astype(float)
+        d = np.stack([x.ravel(), y.ravel()], 1)
+        k = np.exp(-0.5 * np.einsum("ni,ij,nj->n", d, np.linalg.inv(c), d)).reshape(2 * r + 1, -1)
+        blurred = cv2.filter2D(fine, cv2.CV_32F, (k / k.sum()).astype(np.float32), borderType=cv2.BORDER_REPLICATE)
+        m = (face_mm * ppm - 0.5).astype(np.float32).reshape(-1, 1, 2)
+        return cv2.remap(blurred, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
+
+    for angle, (s1, s2) in [(0.0, (0.08, 0.08)), (30.0, (0.15, 0.06)), (-65.0, (0.25, 0.08)), (100.0, (0.12, 0.1))]:
+        a = np.radians(angle)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        cov = R @ np.diag([s1**2, s2**2]) @ R.T
+        ppm = max(TEXTURE_PPM)  # the same texture as the reference: only the filter differs
+        err = np.abs(_blurred_colours(fine, ppm, face_mm, cov) - reference(cov))
+        assert err.mean() < 1e-3 and err.max() < 5e-3, (angle, err.mean(), err.max())
+
+
+def test_bilinear_reads_any_number_of_points():
+    from usdjaw.capture.track import _bilinear
+
+    rng = np.random.default_rng(3)
+    image = rng.random((40, 50)).astype(np.float32)
+    pts = rng.uniform(0, [48, 38], (70_001, 2)).astype(np.float32)  # more than cv2.remap's 2^15 per side
+    x0, y0 = np.floor(pts).astype(int).T
+    fx, fy = (pts - np.floor(pts)).T
+    expected = ((1 - fx) * (1 - fy) * image[y0, x0] + fx * (1 - fy) * image[y0, x0 + 1]
+                + (1 - fx) * fy * image[y0 + 1, x0] + fx * fy * image[y0 + 1, x0 + 1])
+    # cv2.remap interpolates at 1/32 pixel: within that of the exact bilinear value.
+    np.testing.assert_allclose(_bilinear(image, pts), expected, atol=2.0 / 32)

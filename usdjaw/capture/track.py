@@ -277,6 +277,8 @@ _KEEP_PREVIOUS_PX = 3.0
 #: Expected tag colours are recomputed when the pulled-back point spread moved this far (relative,
 #: Frobenius) from the one they were computed for.
 _COLOUR_REUSE = 0.1
+#: The expected colours' blur kernels reach this many standard deviations (and are renormalised).
+_BLUR_SIGMAS = 3.0
 #: A photometric sample is an edge sample when its tag colour, blurred by 0.25 mm, lies between this and
 #: 1 - this: within ~0.3 mm of a black/white edge, where the image gradient carries the pose.
 _EDGE_BAND = 0.1
@@ -856,7 +858,7 @@ def _blurred_colours(texture: np.ndarray, ppm: float, face_mm: np.ndarray, cov_m
     (a, c), (_, b) = cov_mm * ppm**2
     shear, var_rows = c / b, a - c * c / b
     def taps(var):
-        r = int(np.ceil(2.5 * np.sqrt(var)))
+        r = int(np.ceil(_BLUR_SIGMAS * np.sqrt(var)))
         k = np.arange(-r, r + 1.0)
         w = np.exp(-0.5 * k * k / var)
         return k, w / w.sum()
