@@ -38,6 +38,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -912,6 +913,17 @@ def _init_worker(cameras, layout, options, index) -> None:
     _WORKER["index"] = index
 
 
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """End a pool's workers now: a Ctrl-C or an error must not wait for the chunks still queued."""
+    if hasattr(pool, "terminate_workers"):  # Python >= 3.14
+        pool.terminate_workers()
+        return
+    # Before 3.14 only the executor's private process table reaches them; the executor then finds its
+    # pool broken and fails the queued chunks.
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.terminate()
+
+
 def _init_pool_worker(cameras, layout, options, index) -> None:
     # A terminal's Ctrl-C reaches the whole process group: the parent alone handles it, and ends the
     # workers with SIGTERM, which pyceres' glog would otherwise answer with a stack trace on stderr.
@@ -923,23 +935,35 @@ def _init_pool_worker(cameras, layout, options, index) -> None:
     _init_worker(cameras, layout, options, index)
 
 
+def _read_frame(cameras: list[Camera], index: dict, frame: int) -> tuple[dict, list[str]]:
+    """A frame's images by camera name (None where missing, unreadable or of the wrong size) and the problems."""
+    images, problems = {}, []
+    for cam in cameras:
+        img, problem = read_grey(index.get(cam.name, {}).get(frame))
+        if problem is not None:
+            problems.append(f"camera {cam.name}: {problem}")
+        elif img.shape != (cam.height, cam.width):
+            problems.append(f"camera {cam.name}: image is {img.shape[1]}x{img.shape[0]}, "
+                            f"calibrated {cam.width}x{cam.height}; view skipped")
+            img = None
+        images[cam.name] = img
+    return images, problems
+
+
 def _run_chunk(frames: list[int]) -> list[FrameResult]:
     tracker: Tracker = _WORKER["tracker"]
     index = _WORKER["index"]
     tracker.reset()  # chunks reach a worker in any order
     out = []
-    for f in frames:
-        images, problems = {}, []
-        for cam in tracker.cameras:
-            img, problem = read_grey(index.get(cam.name, {}).get(f))
-            if problem is not None:
-                problems.append(f"camera {cam.name}: {problem}")
-            elif img.shape != (cam.height, cam.width):
-                problems.append(f"camera {cam.name}: image is {img.shape[1]}x{img.shape[0]}, "
-                                f"calibrated {cam.width}x{cam.height}; view skipped")
-                img = None
-            images[cam.name] = img
-        out.append(tracker.track_frame(f, images, problems))
+    # The next frame's PNGs are decoded while this one is tracked (OpenCV releases the GIL): decoding
+    # costs about as much as tracking.
+    with ThreadPoolExecutor(1) as reader:
+        pending = reader.submit(_read_frame, tracker.cameras, index, frames[0])
+        for i, f in enumerate(frames):
+            images, problems = pending.result()
+            if i + 1 < len(frames):
+                pending = reader.submit(_read_frame, tracker.cameras, index, frames[i + 1])
+            out.append(tracker.track_frame(f, images, problems))
     return out
 
 
@@ -1037,12 +1061,19 @@ def track(
             results.extend(_run_chunk(c))
             bar.update(len(c))
     else:
-        # Leaving the block terminates the workers, so a Ctrl-C stops them at once instead of letting
-        # them finish the queued chunks.
-        with mp.get_context("spawn").Pool(workers, _init_pool_worker, (cameras, layout, options, index)) as pool:
-            for res in pool.imap(_run_chunk, chunks):
-                results.extend(res)
-                bar.update(len(res))
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_pool_worker,
+                                 initargs=(cameras, layout, options, index)) as pool:
+            # Futures of our own rather than pool.map: map cancels the rest on an exception, which races
+            # with the executor failing them once the workers are stopped (InvalidStateError on 3.11).
+            futures = [pool.submit(_run_chunk, c) for c in chunks]
+            try:
+                for future in futures:
+                    res = future.result()
+                    results.extend(res)
+                    bar.update(len(res))
+            except BaseException:
+                _stop_workers(pool)
+                raise
     bar.close()
     out = assemble(results, layout, neutral)
     if unknown:
