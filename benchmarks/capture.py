@@ -11,8 +11,7 @@ Renders ``--frames`` frames of the synthetic subject (frame 0 neutral), then
   comparison, in the whole images (``TrackOptions(roi=False)``); how many views
   each way was used, and how far apart the two runs' cube poses are;
 * the whole pipeline (image reading included) in one process and over a
-  ``--workers`` process pool, wall clock per frame, and the one-process figure
-  less the separately measured PNG reading time (labelled as such); the pool
+  ``--workers`` process pool, wall clock per frame; the pool
   shares out chunks of ``TrackOptions.chunk_frames`` (12) frames, so it needs
   at least 12 frames per worker to keep them all busy;
 * cube pose and jaw vertex errors against the ground truth.
@@ -134,9 +133,7 @@ def main() -> None:
             print(f"  regions vs whole images: cube poses differ by at most {dt.max():.2e} mm / {dr.max():.2e} deg"
                   f"{'' if not unpaired else f'; {unpaired} cube-frames seen by only one of them'}")
         print(f"  track(), 1 process, wall clock            {t_serial:7.3f}  ({t_serial / t_bare:.2f}x bare; "
-              "includes reading PNGs)")
-        print(f"    less the PNG reading measured above     {t_serial - t_read:7.3f}  "
-              f"({(t_serial - t_read) / t_bare:.2f}x bare; excludes decoding)")
+              "includes reading PNGs, decoded in a thread while the previous frame is tracked)")
         print(f"  track(), {args.workers} workers, wall clock           {t_pool:7.3f}  ({t_pool / t_bare:.2f}x bare; "
               "includes reading PNGs and process start-up)")
         print(f"  issue 6 target: tracking <= 1.5x bare -> tracker total {t_one / t_bare:.2f}x "

@@ -20,8 +20,8 @@ tracked-vs-true jaw error of the corpus, both rigs' take errors, their
 difference, the mean distance between the two rigs' poses, and run times.
 
 The defaults, 1200 frames (50 s of capture) at 960x600 (the tests' image
-size), took 5 min on 2 cores (render 201 s, tracking 101 s with 2 workers)
-and gave +0.0035 mm (tracked corpus 0.0137 mm from the truth). 600 frames
+size), took 6 min on 2 cores (render 219 s, tracking 115 s with 2 workers)
+and gave +0.0042 mm (tracked corpus 0.0137 mm from the truth). 600 frames
 gave +0.020 mm with an earlier tracker, right at the target: the few take
 frames that differ most (up to 1 mm) lie in gaps of so short a corpus (no
 corpus chin within 3 mm), where the 96-centre maps of the two corpora
