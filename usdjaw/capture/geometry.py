@@ -197,11 +197,10 @@ class ViewPoints:
         self.runs = [(slice(int(a), int(b)), cv2.Rodrigues(cams[view[a], :3])[0], cams[view[a], 3:6])
                      for a, b in zip(starts, stops) if b > a]
         used = np.unique(view)
-        # One camera: scalars broadcast; several: per-point values.
-        per_point = cams[used[:1], 6:15] if len(used) == 1 else cams[view, 6:15]
-        self.intrinsics = tuple(per_point.T.astype(self.dtype))
-        if len(used) == 1:
-            self.intrinsics = tuple(c[0] for c in self.intrinsics)
+        if len(used) == 1:  # scalars broadcast
+            self.intrinsics = tuple(cams[used[0], 6:15].astype(self.dtype))
+        else:  # one value per point
+            self.intrinsics = tuple(cams[view, 6:15].T.astype(self.dtype))
 
     def camera_points(self, rot: np.ndarray, t: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Object points ``local`` (N, 3) at rotation ``rot``, translation ``t``, in their cameras' frames.

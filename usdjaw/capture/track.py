@@ -530,15 +530,15 @@ class Tracker:
         Tags seen at grazing angles come and go from frame to frame without any motion; missing one
         does not mean the regions were wrong.
         """
-        out = set()
-        centre = self.cameras[ci].centre
-        for tag in self._seen.get(ci, ()):
-            T = matrix_from_block(self._previous[self.layout.cubes[self.tag_index[tag][0]].name])
-            local, _, normal = self.samples[tag]
-            view = centre - (T[:3, :3] @ local.mean(0) + T[:3, 3])
-            if (T[:3, :3] @ normal) @ view >= _EXPECT_COS * np.linalg.norm(view):
-                out.add(tag)
-        return out
+        def previous(tag: int) -> np.ndarray:
+            return matrix_from_block(self._previous[self.layout.cubes[self.tag_index[tag][0]].name])
+
+        return {tag for tag in self._seen.get(ci, ()) if self._facing(ci, previous(tag), tag) >= _EXPECT_COS}
+
+    def _facing(self, ci: int, T: np.ndarray, tag: int) -> float:
+        """Cosine between a tag's outward normal and its line of sight to camera ``ci``, cube at ``T``."""
+        sight = self.cameras[ci].centre - (T[:3, :3] @ self._probes[tag][0] + T[:3, 3])
+        return float((T[:3, :3] @ self.samples[tag][2]) @ sight / np.linalg.norm(sight))
 
     def _refine_corners(self, img: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Sub-pixel corners exactly as ``ArucoDetector`` refines them (``CORNER_REFINE_SUBPIX``, not Aruco3)."""
@@ -633,11 +633,9 @@ class Tracker:
         atlas, places = prepared
         pts, cols, counts, view, place = [], [], [], [], []
         for ci, tag, _ in used:  # by camera, then tag
-            local, _, normal = self.samples[tag]
-            mid = T[:3, :3] @ local.mean(0) + T[:3, 3]
-            sight = self.cameras[ci].centre - mid
-            if (T[:3, :3] @ normal) @ sight / np.linalg.norm(sight) < self.options.min_cos:
+            if self._facing(ci, T, tag) < self.options.min_cos:
                 continue  # grazing: samples blur together and corners lie
+            local = self.samples[tag][0]
             pts.append(local)
             cols.append(self._colours(ci, T, tag))
             counts.append(len(local))
