@@ -653,8 +653,7 @@ class Tracker:
         They depend on the pose only through the point spread pulled back onto
         the face; the last ones computed for this camera and tag are reused
         while that spread stays within ``_COLOUR_REUSE`` of theirs (from frame
-        to frame it barely changes, and a blur of the texture costs more than
-        the rest of the refinement).
+        to frame it barely changes, so most frames skip the blur).
         """
         uv = project_points(self._probes[tag] @ T[:3, :3].T + T[:3, 3], self.blocks[ci])
         A = np.stack([uv[1] - uv[0], uv[2] - uv[0]], 1)  # pixels per mm along u and v
