@@ -191,7 +191,6 @@ class ViewPoints:
         view = np.zeros(n, int) if view is None else np.asarray(view, int)
         if len(view) and np.any(np.diff(view) < 0):
             raise ValueError("ViewPoints: points must be grouped by camera (non-decreasing view indices)")
-        self.view = view
         edges = np.flatnonzero(np.diff(view)) + 1
         starts, stops = np.r_[0, edges], np.r_[edges, len(view)]
         self.runs = [(slice(int(a), int(b)), cv2.Rodrigues(cams[view[a], :3])[0], cams[view[a], 3:6])
