@@ -1,26 +1,19 @@
-"""usdjaw: an empirical, anatomically limited jaw rig carried through USD."""
+"""usdjaw: an empirical, anatomically limited jaw rig carried through USD.
+
+Importing the package loads nothing heavy: the math (:mod:`usdjaw.solve`),
+the file formats (:mod:`usdjaw.io`) and the synthetic subject stand alone,
+without USD or OpenCV. The JawRig schema plugin is registered the moment USD
+itself is imported (see :func:`usdjaw.schema.register_on_usd_import`), so
+importing usdjaw before opening any stage is all a script has to do.
+See ``docs/architecture.md``.
+"""
 
 from __future__ import annotations
 
+from usdjaw._version import __version__
 from usdjaw.errors import UsdjawError
-
-__version__ = "0.1.0"
+from usdjaw.schema import register_on_usd_import
 
 __all__ = ["UsdjawError", "__version__"]
 
-
-def _register_schema() -> None:
-    # USD reads plugins when its schema registry is first used and silently
-    # ignores later registrations, so the JawRig plugin is registered on import,
-    # before any usdjaw code (or the caller's, after this import) touches a stage.
-    # usdjaw.solve needs no USD: without pxr there is nothing to register.
-    try:
-        import pxr.Plug  # noqa: F401
-    except ImportError:
-        return
-    from usdjaw.schema import register_plugin
-
-    register_plugin()
-
-
-_register_schema()
+register_on_usd_import()

@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdSkel, Vt
 
-from usdjaw import __version__
+from usdjaw._version import __version__
 from usdjaw.author.convert import gf_matrix, numpy_matrix, numpy_points, vec3d_array
 from usdjaw.author.stage import millimetres_per_unit
 from usdjaw.errors import InputError

@@ -21,6 +21,7 @@ from usdjaw.capture.synthetic.subject import (
 from usdjaw.capture.synthetic.tmj import TMJModel
 from usdjaw.cli.common import run_command
 from usdjaw.cli.report import REPORT_FILES, print_table, write_report
+from usdjaw.cli.terminal import TerminalProgress
 from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import atomic_outputs, check_outputs
 from usdjaw.io.corpus import Corpus, load_corpus, save_corpus
@@ -101,14 +102,14 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     for rig_name in TRADITIONAL_RIGS:
         t0 = time.perf_counter()
-        result = fit_and_evaluate(corpus.poses, subject.landmarks, rig_name, vertices, progress=True)
+        result = fit_and_evaluate(corpus.poses, subject.landmarks, rig_name, vertices, progress=TerminalProgress())
         write_fit_outputs(fit_dirs[rig_name], result, provenance, force=args.force)
         rows.append((rig_name, result.stats, time.perf_counter() - t0))
 
     print(f"[{stages - 2}/{stages}] fitting the empirical rig and evaluating every rig on the held-out take ...",
           flush=True)
     t0 = time.perf_counter()
-    rig = fit_empirical_rig(corpus.poses, subject.landmarks, progress=True)
+    rig = fit_empirical_rig(corpus.poses, subject.landmarks, progress=TerminalProgress())
     empirical_seconds = time.perf_counter() - t0
     details = write_report(report_dir, rig, corpus, take, subject.landmarks, vertices, force=args.force)
 
@@ -162,7 +163,7 @@ def _retarget_stage(args, rig, rig_path, target_name, target_dir, target_rig_pat
     target = make_subject(target_name, 600, args.seed)
     paths = write_subject(target, target_dir, force=args.force)
     poses = load_target_poses(paths["extremal"])
-    result = retarget_rig(rig, poses.poses, landmarks=poses.landmarks, mode="full", progress=True)
+    result = retarget_rig(rig, poses.poses, landmarks=poses.landmarks, mode="full", progress=TerminalProgress())
     write_rig_asset(target_rig_path, result.rig, target.mandible, target.skull, force=args.force,
                     source={"retargeted_from": str(rig_path), "poses": poses.source, "poses_sha256": poses.sha256,
                             "mode": "full", "preset": "human"},

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.cli.common import run_command
+from usdjaw.cli.terminal import terminal_progress
 from usdjaw.errors import CorpusError, InputError
 from usdjaw.io.atomic import check_outputs
 from usdjaw.io.corpus import load_corpus
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if args.rig == "empirical":
         result = _fit_empirical(args, corpus, landmarks, mandible, skull, vertices, provenance)
     else:
-        result = fit_and_evaluate(corpus.poses, landmarks, args.rig, vertices, progress=not args.quiet)
+        result = fit_and_evaluate(corpus.poses, landmarks, args.rig, vertices, progress=terminal_progress(args.quiet))
     if args.out:
         write_fit_outputs(args.out, result, provenance, force=args.force)
     if not args.quiet:
@@ -100,7 +101,7 @@ def _fit_empirical(args, corpus, landmarks, mandible, skull, vertices, provenanc
     from usdjaw.solve.empirical_fit import fit_empirical_rig
     from usdjaw.solve.transforms import transform_points
 
-    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=args.centers, progress=not args.quiet)
+    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=args.centers, progress=terminal_progress(args.quiet))
     result = evaluate_empirical(rig, corpus.poses, landmarks, vertices)
     if args.output:
         from usdjaw.author.rig_files import write_rig_asset

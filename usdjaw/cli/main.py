@@ -6,7 +6,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from usdjaw import __version__
+from usdjaw._version import __version__
 
 __all__ = ["COMMANDS", "main"]
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.cli.common import run_command
+from usdjaw.cli.terminal import terminal_progress
 from usdjaw.io.atomic import atomic_outputs, check_outputs
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.landmarks import load_landmarks
@@ -156,7 +157,7 @@ def run_retarget(args: argparse.Namespace) -> int:
     adapt_landmarks = target.landmarks if target.landmarks is not None else landmarks
     results = {
         mode: retarget_rig(reference, target.poses, landmarks=adapt_landmarks, mode=mode, weights=args.preset,
-                           n_centers=args.centers, progress=not args.quiet)
+                           n_centers=args.centers, progress=terminal_progress(args.quiet))
         for mode in RETARGET_MODES
     }
     inputs = {
@@ -187,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     take = load_corpus(args.test)
     landmarks = load_landmarks(args.landmarks)
     vertices = load_mesh_vertices(args.mesh)
-    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=args.centers, progress=not args.quiet)
+    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=args.centers, progress=terminal_progress(args.quiet))
     details = write_report(args.out, rig, corpus, take, landmarks, vertices, args.force)
     if not args.quiet:
         print_table(details)

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from usdjaw.cli.common import run_command
+from usdjaw.cli.terminal import terminal_progress
 from usdjaw.io.atomic import check_outputs
 from usdjaw.io.target_poses import load_target_poses
 from usdjaw.solve.retarget import RETARGET_PRESETS, RetargetWeights
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     target = load_target_poses(args.poses)
     meshes = read_character_meshes(args.character) if args.character else None
     result = retarget_rig(reference, target.poses, landmarks=target.landmarks, mode=args.mode, weights=weights,
-                          progress=not args.quiet)
+                          progress=terminal_progress(args.quiet))
     provenance = {
         "retargeted_from": str(args.rig),
         "poses": str(args.poses),

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from usdjaw import __version__
+from usdjaw._version import __version__
 from usdjaw.io.atomic import atomic_outputs
 from usdjaw.solve.evaluation import RigEvaluation
 from usdjaw.solve.vertex_error import FRONT_WEIGHT

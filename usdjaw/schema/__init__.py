@@ -2,7 +2,8 @@
 
 ``schema.usda`` beside this file is the source; ``usdjaw/plugInfo/`` holds the
 plugin generated from it (:mod:`usdjaw.schema.generate`). ``import usdjaw``
-registers the plugin; other processes (usdview, a DCC) find it through
+arranges for the plugin to be registered as soon as ``pxr.Usd`` is imported
+(or at once, if it already is), without importing USD itself; other processes (usdview, a DCC) find it through
 ``PXR_PLUGINPATH_NAME`` set to :func:`plugin_path` (``usdjaw plugin-path``).
 
 USD reads its plugins once, when the schema registry is first used (a stage
@@ -12,6 +13,9 @@ opened, a prim defined): a plugin registered after that is silently ignored.
 
 from __future__ import annotations
 
+import importlib.abc
+import importlib.util
+import sys
 from pathlib import Path
 
 from usdjaw.errors import UsdjawError
@@ -22,6 +26,7 @@ __all__ = [
     "SCHEMA_SOURCE",
     "plugin_path",
     "register_plugin",
+    "register_on_usd_import",
     "is_schema_registered",
     "require_schema",
 ]
@@ -45,11 +50,58 @@ def register_plugin() -> None:
     """Register the plugin with USD's plugin registry (idempotent).
 
     Only effective before the schema registry's first use in this process;
-    ``import usdjaw`` calls it first thing.
+    :func:`register_on_usd_import` calls it as soon as USD is loaded.
     """
     from pxr import Plug
 
     Plug.Registry().RegisterPlugins(plugin_path())
+
+
+class _RegisteringLoader(importlib.abc.Loader):
+    """Runs the real loader of ``pxr.Usd``, then registers the plugin."""
+
+    def __init__(self, inner: importlib.abc.Loader):
+        self._inner = inner
+
+    def create_module(self, spec):
+        return self._inner.create_module(spec)
+
+    def exec_module(self, module) -> None:
+        self._inner.exec_module(module)
+        register_plugin()
+
+
+class _UsdImportHook(importlib.abc.MetaPathFinder):
+    """Finds ``pxr.Usd`` through the other finders and wraps its loader (once)."""
+
+    def find_spec(self, name, path, target=None):
+        if name != "pxr.Usd":
+            return None
+        _remove_hook()
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None:
+            return spec
+        spec.loader = _RegisteringLoader(spec.loader)
+        return spec
+
+
+def _remove_hook() -> None:
+    sys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, _UsdImportHook)]
+
+
+def register_on_usd_import() -> None:
+    """Register the plugin before any stage can exist, without importing USD now.
+
+    USD's schema registry is built on first use and ignores plugins registered
+    later; every stage needs ``pxr.Usd``. So the plugin is registered right
+    after ``pxr.Usd`` is imported, by whoever imports it first (or at once
+    when it already is). :mod:`usdjaw.solve` and the other USD-free parts of
+    the package therefore never load pxr. Idempotent.
+    """
+    if "pxr.Usd" in sys.modules:
+        register_plugin()
+    elif not any(isinstance(f, _UsdImportHook) for f in sys.meta_path):
+        sys.meta_path.insert(0, _UsdImportHook())
 
 
 def is_schema_registered() -> bool:

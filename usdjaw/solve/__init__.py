@@ -1,52 +1,53 @@
-"""Pure math of the jaw rig: numpy, scipy and pyceres only (never pxr or cv2)."""
+"""Pure math of the jaw rig: numpy, scipy and pyceres only (never pxr, cv2 or a terminal UI).
 
-from usdjaw.solve.bijectivity import bijectivity_measure
-from usdjaw.solve.empirical import EmpiricalJawRig
-from usdjaw.solve.empirical_fit import fit_empirical_rig
-from usdjaw.solve.envelope import Envelope
-from usdjaw.solve.envelope_fit import fit_envelope
-from usdjaw.solve.frame import frame_with_origin, jaw_axes, jaw_frame
-from usdjaw.solve.manifold import RBFManifold, fit_manifold
-from usdjaw.solve.procrustes import kabsch, procrustes
-from usdjaw.solve.traditional import (
-    RIG_DOFS,
-    TRADITIONAL_RIGS,
-    TraditionalFit,
-    fit_rig_params,
-    fit_traditional,
-)
-from usdjaw.solve.transforms import (
-    invert_rigid,
-    matrix_from_rig_params,
-    rig_params_from_matrix,
-    rigidity_error,
-    transform_points,
-)
-from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+The names below are loaded on first use, so ``import usdjaw.solve.transforms``
+does not pay for the RBF or Ceres machinery. See ``docs/architecture.md``.
+"""
 
-__all__ = [
-    "bijectivity_measure",
-    "EmpiricalJawRig",
-    "fit_empirical_rig",
-    "Envelope",
-    "fit_envelope",
-    "RBFManifold",
-    "fit_manifold",
-    "frame_with_origin",
-    "jaw_axes",
-    "jaw_frame",
-    "kabsch",
-    "procrustes",
-    "RIG_DOFS",
-    "TRADITIONAL_RIGS",
-    "TraditionalFit",
-    "fit_rig_params",
-    "fit_traditional",
-    "invert_rigid",
-    "matrix_from_rig_params",
-    "rig_params_from_matrix",
-    "rigidity_error",
-    "transform_points",
-    "vertex_weights",
-    "weighted_vertex_error",
-]
+from __future__ import annotations
+
+import importlib
+
+#: public name -> the module that defines it
+_EXPORTS = {
+    "bijectivity_measure": "usdjaw.solve.bijectivity",
+    "EmpiricalJawRig": "usdjaw.solve.empirical",
+    "fit_empirical_rig": "usdjaw.solve.empirical_fit",
+    "Envelope": "usdjaw.solve.envelope",
+    "fit_envelope": "usdjaw.solve.envelope_fit",
+    "RBFManifold": "usdjaw.solve.manifold",
+    "fit_manifold": "usdjaw.solve.manifold",
+    "frame_with_origin": "usdjaw.solve.frame",
+    "jaw_axes": "usdjaw.solve.frame",
+    "jaw_frame": "usdjaw.solve.frame",
+    "kabsch": "usdjaw.solve.procrustes",
+    "procrustes": "usdjaw.solve.procrustes",
+    "RIG_DOFS": "usdjaw.solve.traditional",
+    "TRADITIONAL_RIGS": "usdjaw.solve.traditional",
+    "TraditionalFit": "usdjaw.solve.traditional",
+    "fit_rig_params": "usdjaw.solve.traditional",
+    "fit_traditional": "usdjaw.solve.traditional",
+    "invert_rigid": "usdjaw.solve.transforms",
+    "matrix_from_rig_params": "usdjaw.solve.transforms",
+    "rig_params_from_matrix": "usdjaw.solve.transforms",
+    "rigidity_error": "usdjaw.solve.transforms",
+    "transform_points": "usdjaw.solve.transforms",
+    "vertex_weights": "usdjaw.solve.vertex_error",
+    "weighted_vertex_error": "usdjaw.solve.vertex_error",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

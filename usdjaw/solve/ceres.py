@@ -1,71 +1,63 @@
-"""Running pyceres the same way everywhere: progress bar, clean Ctrl-C, clear failures."""
+"""Running pyceres the same way everywhere: progress, clean Ctrl-C, clear failures."""
 
 from __future__ import annotations
-
-import signal
 
 import numpy as np
 import pyceres
 
 from usdjaw.errors import FitError
+from usdjaw.progress import Progress, Task, as_progress
 
 __all__ = ["OriginPrior", "SolverProgress", "run_solver"]
 
 
 class SolverProgress(pyceres.IterationCallback):
-    """Advances a tqdm bar per iteration and aborts the solve after a Ctrl-C."""
+    """Reports each iteration to a task and aborts the solve on a Ctrl-C or a cancel.
 
-    def __init__(self, progress=None):
+    While Ceres holds the thread, Python's default SIGINT handler can only
+    raise its KeyboardInterrupt inside this callback; letting it escape into
+    C++ would tear the solver down, so it is caught here and turned into
+    ``SOLVER_ABORT``. No signal handler is installed: the library leaves
+    signals to the application.
+    """
+
+    def __init__(self, task: Task | None = None):
         pyceres.IterationCallback.__init__(self)
         self.interrupted = False
-        self._progress = progress
+        self._task = task
 
     def __call__(self, summary):
-        if self._progress is not None:
-            self._progress.update(1)
-            self._progress.set_postfix(cost=f"{summary.cost:.4g}")
+        try:
+            if self._task is not None:
+                self._task.advance(1, status=f"cost={summary.cost:.4g}")
+        except KeyboardInterrupt:
+            self.interrupted = True
         if self.interrupted:
             return pyceres.CallbackReturnType.SOLVER_ABORT
         return pyceres.CallbackReturnType.SOLVER_CONTINUE
 
 
-def run_solver(problem: pyceres.Problem, options: pyceres.SolverOptions, what: str, progress: bool = False
-               ) -> pyceres.SolverSummary:
-    """Solve ``problem``; Ctrl-C stops Ceres at the next iteration instead of killing the process.
-
-    Python's own SIGINT handling cannot run while Ceres holds the thread, so a
-    handler sets a flag the iteration callback turns into ``SOLVER_ABORT``.
+def run_solver(problem: pyceres.Problem, options: pyceres.SolverOptions, what: str,
+               progress: Progress | None = None) -> pyceres.SolverSummary:
+    """Solve ``problem``; a Ctrl-C or a cancelled ``progress`` stops Ceres at the next iteration.
 
     Raises
     ------
     KeyboardInterrupt
-        After a Ctrl-C, once the solver has stopped.
+        After a Ctrl-C or a cancel, once the solver has stopped.
     FitError
         When Ceres reports no usable solution.
     """
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=options.max_num_iterations, desc=what, unit="it", leave=False, disable=None)
-    callback = SolverProgress(bar)
-    options.callbacks = [callback]
-
-    def on_sigint(signum, frame):
-        callback.interrupted = True
-
-    try:
-        previous = signal.signal(signal.SIGINT, on_sigint)
-    except ValueError:  # not the main thread: leave Ctrl-C handling alone
-        previous = None
+    listener = as_progress(progress)
     summary = pyceres.SolverSummary()
-    try:
-        pyceres.solve(options, problem, summary)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
-        if bar is not None:
-            bar.close()
+    with listener.task(what, total=options.max_num_iterations, unit="it") as task:
+        callback = SolverProgress(task)
+        options.callbacks = [callback]
+        try:
+            pyceres.solve(options, problem, summary)
+        except KeyboardInterrupt:
+            # A SIGINT that arrived between iterations surfaces once Ceres returns.
+            callback.interrupted = True
     if callback.interrupted:
         raise KeyboardInterrupt(f"{what} interrupted")
     if not summary.IsSolutionUsable():

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from usdjaw import __version__
+from usdjaw._version import __version__
+from usdjaw.progress import Progress
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
 from usdjaw.solve.envelope_fit import fit_envelope
@@ -52,7 +53,7 @@ def fit_empirical_rig(
     n_centers: int | None = None,
     candidates: tuple[int, ...] = CENTER_COUNTS,
     seed: int = 0,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> EmpiricalJawRig:
     """Fit an :class:`EmpiricalJawRig` to captured jaw poses.
 
@@ -69,7 +70,8 @@ def fit_empirical_rig(
     candidates : tuple of int
     seed : int
         Seeds the centre placement and the held-out split.
-    progress : bool
+    progress : Progress, optional
+        Receives the fit's steps (``usdjaw.progress``); None reports nothing.
 
     Returns
     -------

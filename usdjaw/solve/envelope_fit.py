@@ -54,6 +54,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from usdjaw.errors import FitError
+from usdjaw.progress import Progress, as_progress
 from usdjaw.solve.envelope import MIN_INTERVALS, Envelope, spline_basis
 from usdjaw.solve.transforms import RIGID_TOLERANCE, invert_rigid, rigidity_error, transform_points
 
@@ -107,7 +108,7 @@ def fit_envelope(
     frame: ArrayLike,
     resolution: tuple[int, int] = (12, 12),
     *,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> Envelope:
     """Fit Posselt's envelope to captured chin points.
 
@@ -122,8 +123,8 @@ def fit_envelope(
     resolution : (int, int)
         Grid intervals ``(ny, nx)``; both at least 3, nx even (the midline is
         the middle column).
-    progress : bool
-        Show a tqdm bar over the fit's stages.
+    progress : Progress, optional
+        Receives the fit's steps (``usdjaw.progress``); None reports nothing.
 
     Returns
     -------
@@ -142,19 +143,18 @@ def fit_envelope(
     ny, nx = _check_resolution(resolution)
     q = transform_points(invert_rigid(c), points)
     _check_spread(q)
-    bar = _progress_bar(progress)
-    cyl = _cylindrical(q)
-    extremes = _extremes(*cyl)
-    bar.update(1)
-    model = _ShieldModel(nx, ny, SHEETS, extremes)
-    s = model.fit(*cyl)
-    bar.update(1)
-    grid = model.nodes()
-    _check_one_to_one(grid)
-    bar.update(1)
-    grid = _inflate(grid, q, s, model.anchor_nodes())
-    bar.update(1)
-    bar.close()
+    with as_progress(progress).task("fit envelope", total=4, unit="stage") as stage:
+        cyl = _cylindrical(q)
+        extremes = _extremes(*cyl)
+        stage.advance()
+        model = _ShieldModel(nx, ny, SHEETS, extremes)
+        s = model.fit(*cyl)
+        stage.advance()
+        grid = model.nodes()
+        _check_one_to_one(grid)
+        stage.advance()
+        grid = _inflate(grid, q, s, model.anchor_nodes())
+        stage.advance()
     skull = transform_points(c, grid.reshape(-1, 3)).reshape(grid.shape)
     return Envelope(skull[0], skull[-1], skull[1:-1])
 
@@ -210,22 +210,6 @@ def _check_one_to_one(grid: np.ndarray) -> None:
             "fit_envelope: the fitted envelope folds over itself; the corpus probably covers the border "
             "movements too unevenly (retrace the lateral and protrusive borders) or try a coarser resolution"
         )
-
-
-def _progress_bar(progress: bool):
-    if progress:
-        from tqdm import tqdm
-
-        return tqdm(total=4, desc="fit envelope", unit="stage", leave=False)
-    return _NoBar()
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 # ---------------------------------------------------------------------- working coordinates

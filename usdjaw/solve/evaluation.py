@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from usdjaw.progress import Progress
 from usdjaw.solve.frame import jaw_frame
 from usdjaw.solve.traditional import TraditionalFit, fit_traditional
 from usdjaw.solve.transforms import transform_points
@@ -70,7 +71,7 @@ def fit_and_evaluate(
     landmarks: dict[str, np.ndarray],
     rig: str,
     vertices: ArrayLike | None = None,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> RigEvaluation:
     """Fit a traditional rig (paper Eq. 8) and measure it (paper §6.1).
 
@@ -82,7 +83,8 @@ def fit_and_evaluate(
     rig : {"1dof", "3dof", "5dof", "6dof"}
     vertices : array-like, shape (N, 3), optional
         Mandible vertices at neutral; the landmark proxy when omitted.
-    progress : bool
+    progress : Progress, optional
+        Receives the fit's steps (``usdjaw.progress``); None reports nothing.
 
     Returns
     -------

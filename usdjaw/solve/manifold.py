@@ -81,6 +81,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from usdjaw.errors import FitError, InputError
+from usdjaw.progress import Progress
 from usdjaw.solve.ceres import run_solver
 from usdjaw.solve.traditional import rig_residuals
 from usdjaw.solve.transforms import (
@@ -767,7 +768,7 @@ def fit_manifold(
     sigma: ArrayLike | None = None,
     refine: bool = True,
     rotation_scale: float | None = None,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> RBFManifold:
     """Regress the manifold map Phi (paper §5.1) from a fitted corpus.
 
@@ -790,8 +791,8 @@ def fit_manifold(
     rotation_scale : float, optional
         Length (mm) weighing rotation residuals against translation, as in the
         rig fit; default the median distance of the points from C's origin.
-    progress : bool
-        Show a tqdm bar over the refinement's iterations.
+    progress : Progress, optional
+        Receives the fit's steps (``usdjaw.progress``); None reports nothing.
 
     Returns
     -------
@@ -826,7 +827,7 @@ def _mean_metric(corpus: _Corpus) -> np.ndarray:
     return np.linalg.cholesky(metric).T
 
 
-def _refine(corpus: _Corpus, centers: np.ndarray, sigmas: np.ndarray, ridge: float, progress: bool):
+def _refine(corpus: _Corpus, centers: np.ndarray, sigmas: np.ndarray, ridge: float, progress: Progress | None):
     """Stage 2: pyceres on Eq. 9 + ridge over the log-widths.
 
     Returns

@@ -42,8 +42,9 @@ import numpy as np
 import pyceres
 from scipy.spatial.transform import Rotation
 
-from usdjaw import __version__
+from usdjaw._version import __version__
 from usdjaw.errors import FitError
+from usdjaw.progress import Progress
 from usdjaw.solve.ceres import OriginPrior, run_solver
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.empirical_fit import sample_envelope
@@ -224,7 +225,7 @@ def retarget_rig(
     dense_samples: int = 8000,
     n_centers: int | None = None,
     seed: int = 0,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> RetargetResult:
     """Adapt ``rig`` to a new character (paper §5.2).
 
@@ -249,7 +250,8 @@ def retarget_rig(
     n_centers : int, optional
         RBF centres of the new rig; default the reference's count.
     seed : int
-    progress : bool
+    progress : Progress, optional
+        Receives the fit's steps (``usdjaw.progress``); None reports nothing.
 
     Returns
     -------
@@ -617,7 +619,7 @@ class _Corrections:
 
 
 def _solve_corrections(motions, chin_goal, edges, spacing, measured, axes, p, origin_init, reach,
-                       weights: RetargetWeights, progress: bool) -> _Corrections:
+                       weights: RetargetWeights, progress: Progress | None) -> _Corrections:
     """Eq. 13 (+ 14) with pyceres: one quaternion and translation per sample, the origin shared."""
     n = len(motions)
     # Terms over the lattice are means (integrals over the cube), so the weights do not depend on its resolution.

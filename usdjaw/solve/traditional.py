@@ -23,6 +23,7 @@ import pyceres
 from numpy.typing import ArrayLike
 
 from usdjaw.errors import FitError
+from usdjaw.progress import Progress
 from usdjaw.solve.ceres import OriginPrior, run_solver
 from usdjaw.solve.frame import frame_with_origin
 from usdjaw.solve.transforms import (
@@ -341,7 +342,7 @@ def fit_traditional(
     origin_weight: float = ORIGIN_PRIOR_WEIGHT,
     rotation_scale: float = ROTATION_SCALE_MM,
     max_iterations: int = 100,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> TraditionalFit:
     """Fit a traditional rig to a corpus (paper Eq. 8).
 
@@ -360,8 +361,8 @@ def fit_traditional(
         Length (mm) that weighs rotation against translation in the residual;
         about the jaw's size, see :func:`rig_residuals`.
     max_iterations : int
-    progress : bool
-        Show a tqdm bar over solver iterations.
+    progress : Progress, optional
+        Receives the fit's steps (``usdjaw.progress``); None reports nothing.
 
     Returns
     -------
@@ -409,7 +410,7 @@ def _solve_origin(
     origin: np.ndarray,
     origin_weight: float,
     max_iterations: int,
-    progress: bool,
+    progress: Progress | None,
     rig: str,
 ) -> tuple[str, int]:
     """Minimise over the origin (in place) with pyceres; the frames are eliminated."""

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from usdjaw import __version__
+from usdjaw._version import __version__
 from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS, Anatomy, get_anatomy
 from usdjaw.capture.synthetic.meshes import mandible_mesh, skull_mesh
 from usdjaw.capture.synthetic.motion import Motion, add_measurement_noise, corpus_motion, take_motion
