@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -41,7 +43,7 @@ def jaw_axes(condyle_left: ArrayLike, condyle_right: ArrayLike, reference_point:
         if arr.shape != (3,):
             raise ValueError(f"{name} must have shape (3,), got {arr.shape}")
     span = left - right
-    width = np.linalg.norm(span)
+    width = _norm(span)
     if width < MIN_CONDYLE_DISTANCE_MM:
         raise ValueError(
             f"the condyles are {width:.3g} mm apart; they must be at least "
@@ -49,8 +51,8 @@ def jaw_axes(condyle_left: ArrayLike, condyle_right: ArrayLike, reference_point:
         )
     x = span / width
     forward = ref - 0.5 * (left + right)
-    forward = forward - x * (forward @ x)
-    reach = np.linalg.norm(forward)
+    forward = forward - x * _dot(forward, x)
+    reach = _norm(forward)
     if reach < MIN_CONDYLE_DISTANCE_MM:
         raise ValueError(
             f"the reference point is {reach:.3g} mm from the intercondylar axis; "
@@ -59,6 +61,17 @@ def jaw_axes(condyle_left: ArrayLike, condyle_right: ArrayLike, reference_point:
     z = forward / reach
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    # Written out, not BLAS: ddot kernels differ per CPU (FMA or not) in the
+    # last bit, and the frame reaches every layer usdjaw writes. Measured: the
+    # same landmarks gave frames 1 ulp apart on two machines through np.dot.
+    return float(a[0]) * float(b[0]) + float(a[1]) * float(b[1]) + float(a[2]) * float(b[2])
+
+
+def _norm(v: np.ndarray) -> float:
+    return math.sqrt(_dot(v, v))
 
 
 def jaw_frame(condyle_left: ArrayLike, condyle_right: ArrayLike, reference_point: ArrayLike) -> np.ndarray:
