@@ -1,34 +1,112 @@
-"""Writing outputs so that nothing is lost: temporary file in the same folder, then rename."""
+"""Writing outputs so that nothing is lost: checked up front, written aside, published as one unit.
+
+Every command writes through :func:`atomic_outputs`:
+
+1. :func:`check_outputs` refuses, before any work, an output that exists
+   (without ``force``), that is a folder, whose folder cannot be written, or
+   that is (or links to) one of the command's inputs.
+2. The writers fill temporary files in the output's own folder, named
+   ``.NAME.usdjaw-tmp-PID-XXXX.SUFFIX`` so that they keep the suffix (USD's
+   writers dispatch on it) and are recognisable as usdjaw's.
+3. On success the temporaries are published together. Without ``force`` each
+   is hard-linked to its final name, which fails instead of replacing a file
+   another process created meanwhile (two writers started together: the
+   second gets :class:`OutputExistsError` and the first result survives).
+   With ``force`` an existing output is first moved aside to
+   ``.NAME.usdjaw-old-PID-XXXX``; if any output cannot be placed, the ones
+   already placed are removed and the moved ones restored.
+4. An exception, Ctrl-C or SIGTERM inside the block removes the temporaries.
+   Only SIGKILL can leave them; the next run that writes the same output (or
+   ``usdjaw clean``) removes those of processes that no longer run, and puts
+   back an output that a killed ``--force`` run had moved aside.
+
+See ``docs/architecture.md#outputs``.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
+import secrets
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
-from usdjaw.errors import OutputExistsError
+from usdjaw.errors import InputError, OutputExistsError, UsdjawError
 
-__all__ = ["check_outputs", "atomic_outputs"]
+__all__ = ["check_outputs", "check_input_file", "atomic_outputs", "leftovers", "remove_leftovers", "OutputError"]
+
+_TMP_TAG, _OLD_TAG = "usdjaw-tmp", "usdjaw-old"
+_LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?P<tag>usdjaw-tmp|usdjaw-old)-(?P<pid>\d+)-[^.]+(\..*)?$")
 
 
-def check_outputs(paths: Sequence[os.PathLike | str], force: bool) -> list[Path]:
-    """Refuse, before any work, outputs that exist when ``force`` is False.
+class OutputError(UsdjawError, OSError):
+    """An output cannot be written there (a folder, read-only, one of the inputs, full disk)."""
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
+
+
+def check_outputs(paths: Sequence[os.PathLike | str], force: bool,
+                  inputs: Iterable[os.PathLike | str | None] = ()) -> list[Path]:
+    """Refuse, before any work, outputs that cannot or must not be written.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        The outputs.
+    force : bool
+        Whether existing outputs may be replaced.
+    inputs : iterable of path-like or None
+        The command's input files (None entries are skipped): no output may
+        be one of them or a link to one, even with ``force``.
 
     Raises
     ------
     OutputExistsError
-        Naming every existing file.
+        Naming every existing output (a dangling link counts as existing).
+    OutputError
+        For an output that is a folder, an input, listed twice, or in a
+        folder that is a file or not writable.
     """
     out = [Path(p) for p in paths]
+    ins = [Path(p) for p in inputs if p is not None]
+    seen: dict[str, Path] = {}
+    for p in out:
+        key = os.path.abspath(p)
+        if key in seen:
+            raise OutputError(f"{p}: named twice as an output; give each output its own path")
+        seen[key] = p
+        if p.is_dir():
+            raise OutputError(f"{p}: is a folder; give a file name for this output")
+        for i in ins:
+            if (p.exists() and _same_file(p, i)) or os.path.abspath(p) == os.path.abspath(i):
+                raise OutputError(f"{p}: is the input {i}; inputs are never overwritten, choose another output path")
+        folder = _existing_ancestor(p.parent)
+        if not folder.is_dir():
+            raise OutputError(f"{p}: {folder} is a file, not a folder; choose an output path in a folder")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise OutputError(f"{p}: the folder {folder} is not writable; choose another output path")
     if not force:
-        existing = [str(p) for p in out if p.exists()]
+        existing = [str(p) for p in out if os.path.lexists(p)]
         if existing:
             raise OutputExistsError(
                 f"output exists: {', '.join(existing)}; pass --force to overwrite, or choose another path"
             )
     return out
+
+
+def _existing_ancestor(folder: Path) -> Path:
+    folder = Path(os.path.abspath(folder))
+    while not os.path.lexists(folder) and folder != folder.parent:
+        folder = folder.parent
+    return folder
 
 
 def _umask() -> int:
@@ -37,9 +115,61 @@ def _umask() -> int:
     return current
 
 
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def leftovers(folder: os.PathLike | str, name: str | None = None) -> list[Path]:
+    """usdjaw's temporary and moved-aside files in ``folder`` left by processes that no longer run.
+
+    Parameters
+    ----------
+    folder : path-like
+    name : str, optional
+        Only those of this output's file name.
+    """
+    folder = Path(folder)
+    found = []
+    with contextlib.suppress(OSError):
+        for entry in folder.iterdir():
+            m = _LEFTOVER.match(entry.name)
+            if m and (name is None or m["name"] == name) and not _alive(int(m["pid"])):
+                found.append(entry)
+    return sorted(found)
+
+
+def remove_leftovers(folder: os.PathLike | str, name: str | None = None) -> list[Path]:
+    """Remove :func:`leftovers`; an output a killed ``--force`` run had moved aside is put back.
+
+    Returns
+    -------
+    removed : list of Path
+        The files removed or restored.
+    """
+    done = []
+    for path in leftovers(folder, name):
+        m = _LEFTOVER.match(path.name)
+        final = path.with_name(m["name"])
+        with contextlib.suppress(OSError):
+            if m["tag"] == _OLD_TAG and not os.path.lexists(final):
+                os.link(path, final)
+            path.unlink()
+            done.append(path)
+    return done
+
+
 @contextlib.contextmanager
-def atomic_outputs(paths: Sequence[os.PathLike | str], force: bool = False) -> Iterator[list[Path]]:
-    """Yield temporary paths beside ``paths``; rename them into place on success.
+def atomic_outputs(paths: Sequence[os.PathLike | str], force: bool = False,
+                   inputs: Iterable[os.PathLike | str | None] = ()) -> Iterator[list[Path]]:
+    """Yield temporary paths beside ``paths``; publish them together on success.
 
     All outputs appear together or not at all: an exception (or Ctrl-C) inside
     the block removes the temporary files and leaves existing files untouched.
@@ -50,28 +180,109 @@ def atomic_outputs(paths: Sequence[os.PathLike | str], force: bool = False) -> I
         Final output paths. Their folders are created.
     force : bool
         Overwrite existing files.
+    inputs : iterable of path-like or None
+        The command's inputs, never to be written (see :func:`check_outputs`).
 
     Yields
     ------
     temporaries : list of Path
         Same length and suffixes as ``paths`` (so writers that dispatch on the
         suffix, like USD's, still work).
+
+    Raises
+    ------
+    OutputExistsError
+        Without ``force``, when an output exists before or appears during the work.
+    OutputError
+        When an output cannot be written (see :func:`check_outputs`; also a
+        full disk or a folder that became read-only).
     """
-    finals = check_outputs(paths, force)
+    finals = check_outputs(paths, force, inputs)
     temps: list[Path] = []
     try:
         for final in finals:
-            final.parent.mkdir(parents=True, exist_ok=True)
-            fd, name = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=final.suffix, dir=final.parent)
+            try:
+                final.parent.mkdir(parents=True, exist_ok=True)
+                remove_leftovers(final.parent, final.name)
+                fd, name = tempfile.mkstemp(prefix=f".{final.name}.{_TMP_TAG}-{os.getpid()}-",
+                                            suffix=final.suffix, dir=final.parent)
+            except OSError as exc:
+                raise _output_error(final, exc) from None
             os.close(fd)
             temps.append(Path(name))
-        yield temps
-        mode = 0o666 & ~_umask()
-        for temp, final in zip(temps, finals):
-            # mkstemp makes owner-only files; outputs get the usual permissions.
-            os.chmod(temp, mode)
-            os.replace(temp, final)
+        try:
+            yield temps
+        except OSError as exc:
+            if isinstance(exc, UsdjawError):
+                raise
+            bad = next((t for t in temps if exc.filename and _same_file(Path(exc.filename), t)), None)
+            if bad is None:
+                raise
+            raise _output_error(finals[temps.index(bad)], exc) from None
+        _publish(temps, finals, force)
     finally:
         for temp in temps:
             with contextlib.suppress(FileNotFoundError):
                 temp.unlink()
+
+
+def _output_error(final: Path, exc: OSError) -> OutputError:
+    if exc.errno == errno.ENOSPC:
+        return OutputError(f"{final}: no space left on the device; free some space or write elsewhere")
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return OutputError(f"{final}: cannot write there ({exc.strerror}); choose another output path")
+    return OutputError(f"{final}: cannot be written ({exc.strerror or exc}); choose another output path")
+
+
+def _publish(temps: list[Path], finals: list[Path], force: bool) -> None:
+    mode = 0o666 & ~_umask()
+    moved: list[tuple[Path, Path]] = []  # (final, where its old version waits)
+    placed: list[Path] = []
+    try:
+        for temp, final in zip(temps, finals):
+            # mkstemp makes owner-only files; outputs get the usual permissions.
+            os.chmod(temp, mode)
+            if final.is_dir() and not final.is_symlink():
+                raise OutputError(f"{final}: became a folder while this command ran; nothing was written")
+            if force and os.path.lexists(final):
+                aside = final.with_name(f".{final.name}.{_OLD_TAG}-{os.getpid()}-{secrets.token_hex(4)}")
+                os.rename(final, aside)
+                moved.append((final, aside))
+            try:
+                os.link(temp, final)
+            except FileExistsError:
+                raise OutputExistsError(
+                    f"output exists: {final} (written by another process while this one ran); "
+                    "pass --force to overwrite, or choose another path"
+                ) from None
+            except OSError as exc:
+                if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+                    raise _output_error(final, exc) from None
+                # A file system without hard links: a rename, still atomic, can clobber.
+                if os.path.lexists(final):
+                    raise OutputExistsError(f"output exists: {final}; pass --force to overwrite") from None
+                os.rename(temp, final)
+            placed.append(final)
+    except BaseException:
+        for final in placed:
+            with contextlib.suppress(OSError):
+                final.unlink()
+        for final, aside in moved:
+            with contextlib.suppress(OSError):
+                os.rename(aside, final)
+        raise
+    for _, aside in moved:
+        with contextlib.suppress(OSError):
+            aside.unlink()
+
+
+def check_input_file(path: os.PathLike | str, what: str) -> Path:
+    """``path`` as a Path if it is a readable file; else an InputError naming it and the fix."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder, not a {what} file; give the file's path")
+    if not p.exists():
+        raise InputError(f"{p}: {what} file not found")
+    if not os.access(p, os.R_OK):
+        raise InputError(f"{p}: {what} file is not readable (permissions)")
+    return p
