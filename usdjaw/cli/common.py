@@ -1,4 +1,10 @@
-"""What every command shares: error reporting and exit codes."""
+"""What every command shares: error reporting, signals and exit codes.
+
+An expected failure (:class:`usdjaw.errors.UsdjawError`) prints one line and
+exits 1. Ctrl-C, SIGTERM and SIGHUP exit 128 + the signal with nothing
+half-written. Anything else is a bug: one line names the crash report that
+holds the traceback, and the exit code is 1 — never a bare traceback.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from usdjaw.cli.terminal import last_signal, stop_signals, write_crash_report
 from usdjaw.errors import UsdjawError
 
 __all__ = ["EXIT_OK", "EXIT_ERROR", "EXIT_INTERRUPTED", "run_command"]
@@ -28,10 +35,21 @@ def run_command(
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return run(args)
+        with stop_signals():
+            return run(args)
     except UsdjawError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted; no output was written", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return 128 + int(last_signal())
+    except MemoryError:
+        print(f"{parser.prog}: error: out of memory; try a smaller input or a machine with more memory",
+              file=sys.stderr)
+        return EXIT_ERROR
+    except Exception as exc:  # a bug: keep the traceback for the report, show one line
+        report = write_crash_report(parser.prog, list(sys.argv[1:] if argv is None else argv), exc)
+        where = f"; details in {report}" if report else ""
+        print(f"{parser.prog}: internal error: {type(exc).__name__}: {exc}{where} "
+              "(please send that file with the report)", file=sys.stderr)
+        return EXIT_ERROR
