@@ -9,7 +9,7 @@ from numpy.typing import ArrayLike
 
 from usdjaw.solve.transforms import check_points, rigid_from_rotation_translation
 
-__all__ = ["MIN_CONDYLE_DISTANCE_MM", "jaw_axes", "jaw_frame", "frame_with_origin"]
+__all__ = ["MIN_CONDYLE_DISTANCE_MM", "jaw_axes", "axes_from_x_and_hint", "jaw_frame", "frame_with_origin"]
 
 #: Condyles closer than this cannot define the jaw's x-axis.
 MIN_CONDYLE_DISTANCE_MM = 1.0
@@ -50,17 +50,51 @@ def jaw_axes(condyle_left: ArrayLike, condyle_right: ArrayLike, reference_point:
             f"{MIN_CONDYLE_DISTANCE_MM} mm apart to define the jaw's x-axis"
         )
     x = span / width
-    forward = ref - 0.5 * (left + right)
-    forward = forward - x * _dot(forward, x)
-    reach = _norm(forward)
+    axes, reach = axes_from_x_and_hint(x, ref - 0.5 * (left + right), along="z")
     if reach < MIN_CONDYLE_DISTANCE_MM:
         raise ValueError(
             f"the reference point is {reach:.3g} mm from the intercondylar axis; "
             "it must lie in front of the condyles"
         )
-    z = forward / reach
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
+    return axes
+
+
+def axes_from_x_and_hint(x: np.ndarray, hint: ArrayLike, along: str = "z") -> tuple[np.ndarray, float]:
+    """Right-handed orthonormal axes from a unit x axis and a hint for one more axis.
+
+    The hint's part orthogonal to x, normalised, becomes the ``along`` axis;
+    the third axis completes a right-handed frame (``y = z × x`` or
+    ``z = x × y``). The jaw frame of :func:`jaw_axes` takes the direction to
+    the reference point as the z hint; the synthetic subject's modelling
+    frame (:mod:`usdjaw.capture.synthetic.bone_frame`) takes skull-up as the
+    y hint. The two differ by a rotation about x, so each keeps its hint.
+
+    Parameters
+    ----------
+    x : ndarray, shape (3,)
+        Unit x axis.
+    hint : array-like, shape (3,)
+        Roughly the direction of axis ``along``; must not be parallel to x.
+    along : {"y", "z"}
+
+    Returns
+    -------
+    axes : ndarray, shape (3, 3)
+        Columns x, y, z.
+    reach : float
+        Length of the hint's part orthogonal to x. Callers reject a reach
+        too small to define the axis; at 0 the axes are NaN.
+    """
+    if along not in ("y", "z"):
+        raise ValueError(f"along must be 'y' or 'z', got {along!r}")
+    rejection = np.asarray(hint, dtype=np.float64)
+    rejection = rejection - x * _dot(rejection, x)
+    reach = _norm(rejection)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        second = rejection / reach
+    if along == "z":
+        return np.stack([x, np.cross(second, x), second], axis=1), reach
+    return np.stack([x, second, np.cross(x, second)], axis=1), reach
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:

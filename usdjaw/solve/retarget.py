@@ -40,7 +40,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyceres
-from scipy.spatial.transform import Rotation
 
 from usdjaw._version import __version__
 from usdjaw.errors import FitError
@@ -53,6 +52,14 @@ from usdjaw.solve.envelope_deform import deform_envelope, transform_envelope
 from usdjaw.solve.frame import jaw_axes
 from usdjaw.solve.manifold import fit_manifold, uniform_centers
 from usdjaw.solve.procrustes import procrustes
+from usdjaw.solve.rotations import (
+    compact_axis_angle_from_quaternion,
+    cross_product_matrix,
+    cross_with_rows,
+    matrix_from_compact_axis_angle,
+    matrix_from_quaternion,
+    quaternion_rotation_jacobian,
+)
 from usdjaw.solve.transforms import (
     matrix_from_rig_params,
     rig_params_from_matrix,
@@ -452,32 +459,7 @@ def _dense_sliders(envelope: Envelope, n: int, rng: np.random.Generator) -> np.n
 
 def _corrections_at(values: np.ndarray) -> np.ndarray:
     """Rigid corrections (N, 4, 4) from rows of rotation vector and translation (N, 6)."""
-    return rigid_from_rotation_translation(Rotation.from_rotvec(values[:, :3]).as_matrix(), values[:, 3:])
-
-
-# ---------------------------------------------------------------------- quaternions (w, x, y, z; scipy wants x, y, z, w)
-def _rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def _rotate_derivative(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``d (R(q) v) / dq`` (3, 4) at a unit quaternion, from ``R v = v + 2w u x v + 2 u x (u x v)``."""
-    w, u = q[0], q[1:]
-    out = np.empty((3, 4))
-    out[:, 0] = 2.0 * _cross(u, v[None])[0]
-    out[:, 1:] = -2.0 * w * _skew(v) + 2.0 * ((u @ v) * np.eye(3) + np.outer(u, v) - 2.0 * np.outer(v, u))
-    return out
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return rigid_from_rotation_translation(matrix_from_compact_axis_angle(values[:, :3]), values[:, 3:])
 
 
 # ---------------------------------------------------------------------- the solve
@@ -505,13 +487,13 @@ class _SampleCost(pyceres.CostFunction):
     def Evaluate(self, parameters, residuals, jacobians):
         q, t, o = parameters
         local = self._ra @ (self._p - o) + self._u
-        rq = _rotation_from_quaternion(q)
+        rq = matrix_from_quaternion(q)
         residuals[:3] = self._w0 * (o + self._a @ (rq @ local + t) - self._goal)
         residuals[3:6] = self._k * q[1:]
         residuals[6:] = self._w1 * t
         if jacobians is not None:
             if jacobians[0] is not None:
-                self._jq[:3] = self._w0 * self._a @ _rotate_derivative(q, local)
+                self._jq[:3] = self._w0 * self._a @ quaternion_rotation_jacobian(q, local)
                 jacobians[0][:] = self._jq.ravel()
             if jacobians[1] is not None:
                 jacobians[1][:] = self._jt
@@ -546,7 +528,7 @@ class _BendCost(pyceres.CostFunction):
         tj = np.array(parameters[3::2])
         c, k = self._c, self._k
         wi, ui, wj, uj = qi[0], qi[1:], qj[:, 0], qj[:, 1:]
-        vec = wi * uj - wj[:, None] * ui - _cross(ui, uj)
+        vec = wi * uj - wj[:, None] * ui - cross_with_rows(ui, uj)
         residuals[:3] = k * (c @ vec)
         residuals[3:] = c @ tj - c.sum() * ti
         if jacobians is None:
@@ -555,24 +537,19 @@ class _BendCost(pyceres.CostFunction):
             cu = c @ uj
             jq = np.zeros((6, 4))
             jq[:3, 0] = k * cu
-            jq[:3, 1:] = k * (-(c @ wj) * np.eye(3) + _skew(cu))
+            jq[:3, 1:] = k * (-(c @ wj) * np.eye(3) + cross_product_matrix(cu))
             jacobians[0][:] = jq.ravel()
         if jacobians[1] is not None:
             jacobians[1][:] = self._jt_self
         base = np.zeros((6, 4))
         base[:3, 0] = -k * ui
-        base[:3, 1:] = k * (wi * np.eye(3) - _skew(ui))
+        base[:3, 1:] = k * (wi * np.eye(3) - cross_product_matrix(ui))
         for n, cn in enumerate(c):
             if jacobians[2 + 2 * n] is not None:
                 jacobians[2 + 2 * n][:] = (cn * base).ravel()
             if jacobians[3 + 2 * n] is not None:
                 jacobians[3 + 2 * n][:] = self._jt[n]
         return True
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` of a (3,) vector with rows of (n, 3): cheaper than ``np.cross`` on tiny arrays."""
-    return np.stack([a[1] * b[:, 2] - a[2] * b[:, 1], a[2] * b[:, 0] - a[0] * b[:, 2], a[0] * b[:, 1] - a[1] * b[:, 0]], 1)
 
 
 class _PoseCost(pyceres.CostFunction):
@@ -589,7 +566,7 @@ class _PoseCost(pyceres.CostFunction):
     def Evaluate(self, parameters, residuals, jacobians):
         q, t, o = parameters
         a, r = self._a, self._r
-        rq = _rotation_from_quaternion(q)
+        rq = matrix_from_quaternion(q)
         right = r @ a.T  # the reference motion, then back into the rig frame's axes
         rotation = a @ rq @ right
         local = right @ (self._x - o) + self._u
@@ -600,8 +577,8 @@ class _PoseCost(pyceres.CostFunction):
             if jacobians[0] is not None:
                 j = np.zeros((12, 4))
                 for c in range(3):  # column c of the rotation is a R(q) right[:, c]
-                    j[c:9:3] = self._w * self._reach * a @ _rotate_derivative(q, right[:, c])
-                j[9:] = self._w * a @ _rotate_derivative(q, local)
+                    j[c:9:3] = self._w * self._reach * a @ quaternion_rotation_jacobian(q, right[:, c])
+                j[9:] = self._w * a @ quaternion_rotation_jacobian(q, local)
                 jacobians[0][:] = j.ravel()
             if jacobians[1] is not None:
                 jacobians[1][:] = np.vstack([np.zeros((9, 3)), self._w * a]).ravel()
@@ -663,7 +640,7 @@ def _solve_corrections(motions, chin_goal, edges, spacing, measured, axes, p, or
     options.logging_type = pyceres.LoggingType.SILENT
     summary = run_solver(problem, options, "retargeting", progress)
     q = np.array(quats)
-    return _Corrections(Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_rotvec(), np.array(trans), origin, summary.BriefReport())
+    return _Corrections(compact_axis_angle_from_quaternion(q), np.array(trans), origin, summary.BriefReport())
 
 
 def _pose_errors(rig: EmpiricalJawRig, poses: list[TargetPose], sliders: np.ndarray, reach: float) -> dict:

@@ -26,6 +26,7 @@ from usdjaw.errors import FitError
 from usdjaw.progress import Progress
 from usdjaw.solve.ceres import OriginPrior, run_solver
 from usdjaw.solve.frame import frame_with_origin
+from usdjaw.solve.rotations import matrix_and_derivatives_from_euler_xyz
 from usdjaw.solve.transforms import (
     check_transforms,
     invert_rigid,
@@ -118,57 +119,6 @@ class TraditionalFit:
         return self.frame[:3, 3].copy()
 
 
-def _rotation_derivatives(angles: np.ndarray):
-    """``A = Rx Ry Rz`` and its partial derivatives, in closed form.
-
-    Written out entry by entry because numpy's batched 3x3 matmul is several
-    times slower than elementwise arithmetic on (B,) arrays.
-
-    Parameters
-    ----------
-    angles : ndarray, shape (B, 3)
-
-    Returns
-    -------
-    rot : ndarray, shape (B, 3, 3)
-    derivatives : tuple of three ndarrays, shape (B, 3, 3)
-        d/dphi_x, d/dphi_y, d/dphi_z.
-    """
-    ca, cb, cc = np.cos(angles).T
-    sa, sb, sc = np.sin(angles).T
-    zero = np.zeros_like(ca)
-    sbcc, sbsc = sb * cc, sb * sc
-
-    def mat(*rows):
-        out = np.empty((len(ca), 3, 3))
-        for i, row in enumerate(rows):
-            for j, entry in enumerate(row):
-                out[:, i, j] = entry
-        return out
-
-    rot = mat(
-        (cb * cc, -cb * sc, sb),
-        (ca * sc + sa * sbcc, ca * cc - sa * sbsc, -sa * cb),
-        (sa * sc - ca * sbcc, sa * cc + ca * sbsc, ca * cb),
-    )
-    d_x = mat(
-        (zero, zero, zero),
-        (-sa * sc + ca * sbcc, -sa * cc - ca * sbsc, -ca * cb),
-        (ca * sc + sa * sbcc, ca * cc - sa * sbsc, -sa * cb),
-    )
-    d_y = mat(
-        (-sbcc, sbsc, cb),
-        (sa * cb * cc, -sa * cb * sc, sa * sb),
-        (-ca * cb * cc, ca * cb * sc, -ca * sb),
-    )
-    d_z = mat(
-        (-cb * sc, -cb * cc, zero),
-        (ca * cc - sa * sbsc, -ca * sc - sa * sbcc, zero),
-        (sa * cc + ca * sbsc, -sa * sc + ca * sbcc, zero),
-    )
-    return rot, (d_x, d_y, d_z)
-
-
 def rig_residuals(
     target: np.ndarray, params: np.ndarray, origin: np.ndarray, rotation_scale: float, want_jacobian: bool
 ):
@@ -199,7 +149,7 @@ def rig_residuals(
     d_origin : ndarray, shape (B, 12, 3) or None
     """
     n = len(params)
-    rot, drot = _rotation_derivatives(params[:, :3])
+    rot, drot = matrix_and_derivatives_from_euler_xyz(params[:, :3])
     t = params[:, 3:]
     # J = T(o) [A | A t] T(-o): rotation A, translation (I - A) o + A t.
     trans = origin - rot @ origin + (rot @ t[:, :, None])[:, :, 0]

@@ -1,5 +1,8 @@
 """Rigid transforms and the traditional jaw rig of paper Eq. 1.
 
+Rotations themselves (axis angles, Euler XYZ, quaternions) are in
+:mod:`usdjaw.solve.rotations`.
+
 Conventions (DESIGN §3): 4x4 float64 matrices, column vectors,
 ``p' = J @ [p, 1]``; rig parameters ``Theta = [phi_x, phi_y, phi_z, t_x, t_y,
 t_z]`` in radians and millimetres with ``J = C Rx Ry Rz T(t) C^-1``.
@@ -11,16 +14,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from usdjaw.solve.rotations import euler_xyz_from_matrix, matrix_from_euler_xyz
+
 __all__ = [
     "RIGID_TOLERANCE",
     "check_transforms",
     "check_points",
     "rigidity_error",
-    "rotation_x",
-    "rotation_y",
-    "rotation_z",
-    "rotation_from_euler_xyz",
-    "euler_xyz_from_rotation",
     "rigid_from_rotation_translation",
     "invert_rigid",
     "transform_points",
@@ -102,69 +102,6 @@ def rigidity_error(transforms: ArrayLike) -> np.ndarray:
     return np.maximum(np.maximum(ortho, det), bottom)
 
 
-def _axis_rotation(angle: ArrayLike, i: int, j: int) -> np.ndarray:
-    """Rotation in the (i, j) coordinate plane, batched over ``angle``."""
-    a = np.asarray(angle, dtype=np.float64)
-    out = np.zeros(a.shape + (3, 3))
-    c, s = np.cos(a), np.sin(a)
-    k = 3 - i - j
-    out[..., k, k] = 1.0
-    out[..., i, i] = c
-    out[..., j, j] = c
-    out[..., i, j] = -s
-    out[..., j, i] = s
-    return out
-
-
-def rotation_x(angle: ArrayLike) -> np.ndarray:
-    """Right-handed rotation about +X. ``angle`` (...,) rad -> (..., 3, 3)."""
-    return _axis_rotation(angle, 1, 2)
-
-
-def rotation_y(angle: ArrayLike) -> np.ndarray:
-    """Right-handed rotation about +Y. ``angle`` (...,) rad -> (..., 3, 3)."""
-    return _axis_rotation(angle, 2, 0)
-
-
-def rotation_z(angle: ArrayLike) -> np.ndarray:
-    """Right-handed rotation about +Z. ``angle`` (...,) rad -> (..., 3, 3)."""
-    return _axis_rotation(angle, 0, 1)
-
-
-def rotation_from_euler_xyz(angles: ArrayLike) -> np.ndarray:
-    """``Rx(a) @ Ry(b) @ Rz(c)``, the rotation order of paper Eq. 1.
-
-    Parameters
-    ----------
-    angles : array-like, shape (..., 3)
-        ``[phi_x, phi_y, phi_z]`` in radians.
-
-    Returns
-    -------
-    rotation : ndarray, shape (..., 3, 3)
-    """
-    a = np.asarray(angles, dtype=np.float64)
-    return rotation_x(a[..., 0]) @ rotation_y(a[..., 1]) @ rotation_z(a[..., 2])
-
-
-def euler_xyz_from_rotation(rotation: ArrayLike) -> np.ndarray:
-    """Inverse of :func:`rotation_from_euler_xyz`, with ``phi_y`` in [-pi/2, pi/2].
-
-    Parameters
-    ----------
-    rotation : array-like, shape (..., 3, 3)
-
-    Returns
-    -------
-    angles : ndarray, shape (..., 3)
-    """
-    r = np.asarray(rotation, dtype=np.float64)
-    phi_y = np.arcsin(np.clip(r[..., 0, 2], -1.0, 1.0))
-    phi_x = np.arctan2(-r[..., 1, 2], r[..., 2, 2])
-    phi_z = np.arctan2(-r[..., 0, 1], r[..., 0, 0])
-    return np.stack([phi_x, phi_y, phi_z], axis=-1)
-
-
 def rigid_from_rotation_translation(rotation: ArrayLike, translation: ArrayLike) -> np.ndarray:
     """Assemble ``[[R, t], [0, 1]]``.
 
@@ -242,7 +179,7 @@ def matrix_from_rig_params(params: ArrayLike, frame: ArrayLike) -> np.ndarray:
     if theta.shape[-1] != 6 or theta.ndim > 2:
         raise ValueError(f"params must have shape (6,) or (F, 6), got {theta.shape}")
     c = np.asarray(frame, dtype=np.float64)
-    rot = rotation_from_euler_xyz(theta[..., :3])
+    rot = matrix_from_euler_xyz(theta[..., :3])
     local = rigid_from_rotation_translation(rot, (rot @ theta[..., 3:, None])[..., 0])
     return c @ local @ invert_rigid(c)
 
@@ -262,7 +199,7 @@ def rig_params_from_matrix(poses: ArrayLike, frame: ArrayLike) -> np.ndarray:
     c = np.asarray(frame, dtype=np.float64)
     local = invert_rigid(c) @ np.asarray(poses, dtype=np.float64) @ c
     rot = local[..., :3, :3]
-    angles = euler_xyz_from_rotation(rot)
+    angles = euler_xyz_from_matrix(rot)
     # The local translation is R t, so t = R^T b.
     t = (np.swapaxes(rot, -1, -2) @ local[..., :3, 3, None])[..., 0]
     return np.concatenate([angles, t], axis=-1)

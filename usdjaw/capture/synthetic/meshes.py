@@ -44,6 +44,8 @@ from scipy.interpolate import PchipInterpolator
 from skimage.measure import marching_cubes
 
 from usdjaw.errors import InputError, LandmarkError
+from usdjaw.solve.frame import axes_from_x_and_hint
+from usdjaw.solve.rotations import matrix_from_angle
 
 __all__ = ["mandible_mesh", "skull_mesh"]
 
@@ -55,6 +57,7 @@ FieldFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 _TAUBIN_ITERATIONS = 6
 _MAX_NODES = 10_000_000  # half-grid samples: 80 MB per float64 work array
 _FAR = 1.0e3  # field value of empty space (mm); any large positive number
+_UP = np.array([0.0, 1.0, 0.0])  # skull up
 
 
 # ---------------------------------------------------------------------------
@@ -491,12 +494,11 @@ class _Frame:
         width = float(np.linalg.norm(across))
         if width < 1e-6:
             raise LandmarkError("condyle_left and condyle_right coincide")
-        x = across / width
-        y = np.array([0.0, 1.0, 0.0]) - x[1] * x
-        if np.linalg.norm(y) < 0.3:
+        # Skull-up made orthogonal to x is y (the anatomy is modelled upright);
+        # the rig's jaw frame takes the chin direction as z instead.
+        axes, upright = axes_from_x_and_hint(across / width, _UP, along="y")
+        if upright < 0.3:
             raise LandmarkError("the condyles must be side by side, not stacked along +Y")
-        y /= np.linalg.norm(y)
-        axes = np.stack([x, y, np.cross(x, y)], axis=1)
         origin = (left + right) / 2
         local = axes.T @ (p - origin)
         if local[2] < 0.2 * width:
@@ -797,8 +799,7 @@ def _ramus_ops(a: _Anatomy) -> list[_Op]:
     ops.append(_Op(_ellipsoid(neck_c, neck_semi), *_box_of(neck_c, neck_semi), 2.5 * s))
     # Condyle: wider medio-laterally, its long axis turned so the lateral
     # pole points forward (about 15 degrees), centred on the landmark.
-    yaw = np.radians(15.0)
-    axes = np.array([[np.cos(yaw), 0, -np.sin(yaw)], [0, 1, 0], [np.sin(yaw), 0, np.cos(yaw)]])
+    axes = matrix_from_angle(1, -np.radians(15.0))
     semi = np.array([10.0 * a.sw, 5.5 * s, 5.0 * s])
     condyle = np.array([w / 2, 0.0, 0.0])
     ops.append(_Op(_ellipsoid(condyle, semi, axes), *_box_of(condyle, semi.max()), 2.0 * s))

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
-from scipy.spatial.transform import Rotation
 
 from usdjaw.capture.synthetic.anatomy import Anatomy
 from usdjaw.capture.synthetic.tmj import TMJModel
 from usdjaw.errors import InputError
+from usdjaw.solve.rotations import matrix_from_compact_axis_angle
 
 __all__ = ["FPS", "MIN_FRAMES", "Motion", "corpus_motion", "take_motion", "add_measurement_noise"]
 
@@ -395,7 +395,7 @@ def add_measurement_noise(poses: np.ndarray, anatomy: Anatomy, rng: np.random.Ge
         raise InputError("add_measurement_noise: pass an Anatomy and a numpy.random.Generator")
     centre = np.mean([anatomy.condyle_left, anatomy.condyle_right, anatomy.chin], axis=0)
     posed_centre = j[:, :3, :3] @ centre + j[:, :3, 3]
-    rot = Rotation.from_rotvec(rng.normal(0.0, np.radians(anatomy.noise_rotation_deg), (len(j), 3))).as_matrix()
+    rot = matrix_from_compact_axis_angle(rng.normal(0.0, np.radians(anatomy.noise_rotation_deg), (len(j), 3)))
     shift = rng.normal(0.0, anatomy.noise_translation_mm, (len(j), 3))
     noise = np.zeros_like(j)
     noise[:, :3, :3] = rot

@@ -53,6 +53,7 @@ from scipy.optimize import brentq
 
 from usdjaw.capture.synthetic.anatomy import Anatomy
 from usdjaw.errors import InputError
+from usdjaw.solve.rotations import matrix_from_axis_angle, matrix_from_vector_pair
 
 __all__ = ["TMJModel", "EXTREMAL_NAMES"]
 
@@ -60,14 +61,6 @@ EXTREMAL_NAMES = ("neutral", "back", "front", "left", "right", "down")
 
 _FEASIBLE_TOL = 1e-9  # mm and rad: round-off slack on the border of the feasible set
 _DEGENERATE = 1e-12  # a range narrower than this has collapsed to a point (P-B edges)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices, (F, 3) -> (F, 3, 3)."""
-    k = np.zeros(v.shape[:-1] + (3, 3))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return k
 
 
 class TMJModel:
@@ -185,16 +178,12 @@ class TMJModel:
         c_l = np.stack([mid_x + 0.5 * sep, y_l, z_l], axis=-1)
         c_r = np.stack([mid_x - 0.5 * sep, y_r, z_r], axis=-1)
         axis = (c_l - c_r) / self.intercondylar_distance
-        # Smallest rotation taking axis0 onto axis (Rodrigues form without trig).
-        k = _skew(np.cross(self._axis0, axis))
-        swing = np.eye(3) + k + (k @ k) / (1.0 + axis @ self._axis0)[:, None, None]
+        swing = matrix_from_vector_pair(self._axis0, axis)
         return swing, 0.5 * (c_l + c_r), c_l, c_r
 
     def _opening(self, phi: np.ndarray) -> np.ndarray:
         """Rotations (F, 3, 3) by ``phi`` about the neutral intercondylar axis."""
-        k = _skew(self._axis0)
-        s, c = np.sin(phi)[:, None, None], np.cos(phi)[:, None, None]
-        return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+        return matrix_from_axis_angle(self._axis0, phi)
 
     def _guidance(self, dx: np.ndarray, dz: np.ndarray):
         """Required drop (mm) of the incisors for a horizontal chin displacement, and its gradient.
