@@ -19,7 +19,7 @@ from usdjaw.author.convert import (
 from usdjaw.author.rig_prim import SCHEMA_VERSION, RigData, define_jaw_rig, find_jaw_rigs, read_jaw_rig
 from usdjaw.author.stage import create_stage, open_stage
 from usdjaw.errors import InputError, MeshError, OutputExistsError
-from usdjaw.solve.transforms import rotation_from_euler_xyz
+from usdjaw.solve.rotations import matrix_from_euler_xyz as rotation_from_euler_xyz
 
 
 # ----------------------------------------------------------------------------- conventions

@@ -4,17 +4,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from usdjaw.solve.frame import jaw_frame
+from usdjaw.solve.rotations import euler_xyz_from_matrix, matrix_from_angle, matrix_from_euler_xyz
 from usdjaw.solve.transforms import (
     check_transforms,
-    euler_xyz_from_rotation,
     invert_rigid,
     matrix_from_rig_params,
     rig_params_from_matrix,
     rigidity_error,
-    rotation_from_euler_xyz,
-    rotation_x,
-    rotation_y,
-    rotation_z,
     transform_points,
 )
 
@@ -24,9 +20,9 @@ FRAME = jaw_frame([50.0, -8.0, -15.0], [-50.0, -8.0, -15.0], [0.0, -48.0, 62.0])
 def test_axis_rotations_are_right_handed():
     # A quarter turn about +X takes +Y to +Z, about +Y takes +Z to +X, about +Z takes +X to +Y.
     q = np.pi / 2
-    np.testing.assert_allclose(rotation_x(q) @ [0, 1, 0], [0, 0, 1], atol=1e-15)
-    np.testing.assert_allclose(rotation_y(q) @ [0, 0, 1], [1, 0, 0], atol=1e-15)
-    np.testing.assert_allclose(rotation_z(q) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
+    np.testing.assert_allclose(matrix_from_angle(0, q) @ [0, 1, 0], [0, 0, 1], atol=1e-15)
+    np.testing.assert_allclose(matrix_from_angle(1, q) @ [0, 0, 1], [1, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(matrix_from_angle(2, q) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
 
 
 def test_eq1_matches_a_hand_composed_product():
@@ -34,7 +30,7 @@ def test_eq1_matches_a_hand_composed_product():
     t = np.eye(4)
     t[:3, 3] = theta[3:]
     r = np.eye(4)
-    r[:3, :3] = rotation_x(theta[0]) @ rotation_y(theta[1]) @ rotation_z(theta[2])
+    r[:3, :3] = matrix_from_angle(0, theta[0]) @ matrix_from_angle(1, theta[1]) @ matrix_from_angle(2, theta[2])
     expected = FRAME @ r @ t @ np.linalg.inv(FRAME)
     np.testing.assert_allclose(matrix_from_rig_params(theta, FRAME), expected, atol=1e-12)
 
@@ -61,8 +57,8 @@ def test_rig_params_round_trip(theta):
 @settings(max_examples=100, deadline=None)
 @given(st.tuples(angles, angles, angles))
 def test_euler_inverse(a):
-    r = rotation_from_euler_xyz(np.array(a))
-    np.testing.assert_allclose(rotation_from_euler_xyz(euler_xyz_from_rotation(r)), r, atol=1e-12)
+    r = matrix_from_euler_xyz(np.array(a))
+    np.testing.assert_allclose(matrix_from_euler_xyz(euler_xyz_from_matrix(r)), r, atol=1e-12)
 
 
 def test_invert_and_transform_points_batched():
