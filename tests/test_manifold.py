@@ -160,7 +160,7 @@ def test_approximates_a_smooth_map(box_centers):
 
 def test_width_jacobian_matches_finite_differences():
     """The refinement's analytic normal equations (total derivative through psi(sigma))."""
-    from usdjaw.solve import manifold as mf
+    from usdjaw.solve import manifold_fit as mf
 
     rng = np.random.default_rng(10)
     points, centers = rng.normal(0, 10, (400, 3)), rng.normal(0, 10, (7, 3))

@@ -58,7 +58,11 @@ from usdjaw.solve.retarget_energy import (  # noqa: F401  BENDING_SCALE and the 
     RetargetWeights,
     _solve_corrections,
 )
-from usdjaw.solve.retarget_regression import POSE_SAMPLE_WEIGHT, _Lattice, _regress  # noqa: F401  POSE_SAMPLE_WEIGHT: importable from here as before
+from usdjaw.solve.retarget_regression import (  # noqa: F401  POSE_SAMPLE_WEIGHT: importable from here as before
+    POSE_SAMPLE_WEIGHT,
+    _Lattice,
+    _regress,
+)
 from usdjaw.solve.transforms import matrix_from_rig_params, rigid_from_rotation_translation, transform_points
 
 __all__ = [

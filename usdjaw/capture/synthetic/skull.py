@@ -8,7 +8,16 @@ import numpy as np
 
 from usdjaw.capture.synthetic.bone_anatomy import BoneMeasurements
 from usdjaw.capture.synthetic.bone_arch import _profile
-from usdjaw.capture.synthetic.bone_fields import _Op, _bounds, _box_of, _capsules, _ellipsoid, _evaluate, _polygon_sdf, _smax
+from usdjaw.capture.synthetic.bone_fields import (
+    _Op,
+    _bounds,
+    _box_of,
+    _capsules,
+    _ellipsoid,
+    _evaluate,
+    _polygon_sdf,
+    _smax,
+)
 from usdjaw.capture.synthetic.mandible import _mandible_ops
 
 __all__ = []
