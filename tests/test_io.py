@@ -4,12 +4,12 @@ import pickle
 import numpy as np
 import pytest
 
-from usdjaw.errors import CorpusError, LandmarkError, MeshError, OutputExistsError, TrackError
+from usdjaw.errors import CorpusError, LandmarkError, MeshError, OutputExistsError, CurveError
 from usdjaw.io.atomic import atomic_outputs
 from usdjaw.io.corpus import load_corpus, save_corpus
 from usdjaw.io.landmarks import load_landmarks
 from usdjaw.io.mesh import load_mesh_vertices
-from usdjaw.io.tracks import read_track, write_track
+from usdjaw.io.curves import read_curves, write_curves
 from usdjaw.solve.transforms import matrix_from_rig_params
 
 GOOD_LANDMARKS = {"units": "mm", "condyle_left": [50, -8, -15], "condyle_right": [-50, -8, -15], "chin": [0, -48, 62]}
@@ -110,18 +110,18 @@ def test_mesh_errors(tmp_path):
 def test_track_round_trip_and_errors(tmp_path):
     path = tmp_path / "t.csv"
     values = np.random.default_rng(0).normal(size=(5, 3))
-    write_track(path, "chin", np.arange(5.0), values)
-    frames, back = read_track(path, "chin")
+    write_curves(path, "chin", np.arange(5.0), values)
+    frames, back = read_curves(path, "chin")
     np.testing.assert_array_equal(back, values)
     np.testing.assert_array_equal(frames, np.arange(5.0))
     path.write_text("frame,sx,sy,sz\n1,0.5,0.5,0.5\n2,0.5,x,0.5\n")
-    with pytest.raises(TrackError, match="line 3 has a non-numeric"):
-        read_track(path, "sliders")
+    with pytest.raises(CurveError, match="line 3 has a non-numeric"):
+        read_curves(path, "sliders")
     path.write_text("frame,sx,sy,sz\n1,0.5,nan,0.5\n")
-    with pytest.raises(TrackError, match="column 'sy'"):
-        read_track(path, "sliders")
-    with pytest.raises(TrackError, match="header"):
-        read_track(path, "chin")
+    with pytest.raises(CurveError, match="column 'sy'"):
+        read_curves(path, "sliders")
+    with pytest.raises(CurveError, match="header"):
+        read_curves(path, "chin")
 
 
 def test_atomic_outputs_all_or_nothing(tmp_path):

@@ -12,7 +12,7 @@ from usdjaw.author.rig_files import load_rig
 from usdjaw.cli import bake as bake_cmd
 from usdjaw.cli import fit as fit_cmd
 from usdjaw.cli import pose as pose_cmd
-from usdjaw.io.tracks import write_track
+from usdjaw.io.curves import write_curves
 from usdjaw.solve.empirical_fit import fit_empirical_rig
 from usdjaw.solve.transforms import transform_points
 
@@ -64,7 +64,7 @@ def test_validate_passes_on_what_fit_writes(rig_file):
 def test_pose_csv_matches_the_rig(rig_file, tmp_path):
     track = tmp_path / "sliders.csv"
     sliders = np.random.default_rng(1).random((20, 3))
-    write_track(track, "sliders", np.arange(20.0), sliders)
+    write_curves(track, "sliders", np.arange(20.0), sliders)
     out = tmp_path / "poses.csv"
     proc = run_cli("pose", str(rig_file), "--sliders", str(track), "-o", str(out))
     assert proc.returncode == 0, proc.stderr
@@ -78,7 +78,7 @@ def test_pose_csv_matches_the_rig(rig_file, tmp_path):
 def test_bake_chin_track_skins_like_the_rig(rig_file, subject, tmp_path):
     chin = transform_points(subject.take.poses[:30], subject.landmarks["chin"])
     track = tmp_path / "chin.csv"
-    write_track(track, "chin", np.arange(30.0), chin)
+    write_curves(track, "chin", np.arange(30.0), chin)
     before = snapshot(rig_file)
     anim = tmp_path / "anim.usda"
     assert bake_cmd.main([str(rig_file), "--chin", str(track), "-o", str(anim)]) == 0
@@ -102,7 +102,7 @@ def test_bake_chin_track_skins_like_the_rig(rig_file, subject, tmp_path):
 
 def test_bake_refuses_a_track_with_missing_frames(rig_file, tmp_path):
     track = tmp_path / "gap.csv"
-    write_track(track, "sliders", np.array([0.0, 1.0, 3.0]), np.full((3, 3), 0.5))
+    write_curves(track, "sliders", np.array([0.0, 1.0, 3.0]), np.full((3, 3), 0.5))
     before = snapshot(rig_file)
     proc = run_cli("bake", str(rig_file), "--sliders", str(track), "-o", str(tmp_path / "anim.usda"))
     assert proc.returncode == 1 and "missing" in proc.stderr and "gap.csv" in proc.stderr
@@ -114,7 +114,7 @@ def test_bake_bad_layers(tmp_path, content, match):
     layer = tmp_path / "bad.usda"
     layer.write_text(content)
     track = tmp_path / "s.csv"
-    write_track(track, "sliders", np.arange(3.0), np.full((3, 3), 0.5))
+    write_curves(track, "sliders", np.arange(3.0), np.full((3, 3), 0.5))
     proc = run_cli("bake", str(layer), "--sliders", str(track), "-o", str(tmp_path / "anim.usda"))
     assert proc.returncode == 1 and match in proc.stderr and "bad.usda" in proc.stderr
     assert not (tmp_path / "anim.usda").exists()

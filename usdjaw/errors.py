@@ -13,7 +13,7 @@ __all__ = [
     "CorpusError",
     "LandmarkError",
     "MeshError",
-    "TrackError",
+    "CurveError",
     "CaptureError",
     "FitError",
     "OutputExistsError",
@@ -41,8 +41,8 @@ class MeshError(InputError):
     """A mesh cannot be read or is empty."""
 
 
-class TrackError(InputError):
-    """A slider or chin track CSV is malformed."""
+class CurveError(InputError):
+    """A slider or chin curves CSV is malformed."""
 
 
 class CaptureError(InputError):

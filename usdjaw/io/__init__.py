@@ -4,7 +4,7 @@ from usdjaw.io.atomic import atomic_outputs, check_outputs
 from usdjaw.io.corpus import Corpus, load_corpus, save_corpus
 from usdjaw.io.landmarks import LANDMARK_KEYS, load_landmarks, save_landmarks
 from usdjaw.io.mesh import load_mesh_vertices
-from usdjaw.io.tracks import read_track, write_track
+from usdjaw.io.curves import read_curves, write_curves
 
 __all__ = [
     "atomic_outputs",
@@ -16,6 +16,6 @@ __all__ = [
     "load_landmarks",
     "save_landmarks",
     "load_mesh_vertices",
-    "read_track",
-    "write_track",
+    "read_curves",
+    "write_curves",
 ]

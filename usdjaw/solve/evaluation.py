@@ -1,4 +1,7 @@
-"""Fitting a rig to a corpus and measuring it with the weighted vertex error."""
+"""Measuring fitted rigs with the weighted vertex error (paper §6.1), on their corpus or a held-out take.
+
+The rigs come from the registry of :mod:`usdjaw.solve.rigs`. See ``docs/architecture.md``.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +11,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from usdjaw.progress import Progress
-from usdjaw.solve.frame import jaw_frame
-from usdjaw.solve.traditional import TraditionalFit, fit_traditional
-from usdjaw.solve.transforms import transform_points
+from usdjaw.solve.rigs import EmpiricalRig, FittedRig, get_rig, landmark_frame
+from usdjaw.solve.traditional import TraditionalFit
 from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
 
 __all__ = [
@@ -18,6 +20,7 @@ __all__ = [
     "error_stats",
     "proxy_mandible_points",
     "RigEvaluation",
+    "evaluate_fitted",
     "fit_and_evaluate",
     "held_out_errors",
     "evaluate_empirical",
@@ -59,11 +62,49 @@ def proxy_mandible_points(landmarks: dict[str, np.ndarray], per_edge: int = 16) 
 
 @dataclass
 class RigEvaluation:
-    """A fitted traditional rig and its per-frame weighted vertex error."""
+    """A fitted rig's record on its corpus and its per-frame weighted vertex error.
+
+    Attributes
+    ----------
+    fit : TraditionalFit
+        What ``fit.json`` / ``fit.npz`` store (:meth:`FittedRig.corpus_fit`).
+    errors : ndarray, shape (F,)
+    stats : ErrorStats
+    """
 
     fit: TraditionalFit
     errors: np.ndarray
     stats: ErrorStats
+
+
+def _error_points(landmarks: dict[str, np.ndarray], vertices: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
+    """The error metric's points (N, 3) (the landmark proxy without a mesh) and their weights (N,)."""
+    frame, _ = landmark_frame(landmarks)
+    points = proxy_mandible_points(landmarks) if vertices is None else np.asarray(vertices, float)
+    return points, vertex_weights(points, frame, landmarks["chin"])
+
+
+def evaluate_fitted(
+    fitted: FittedRig, poses: ArrayLike, landmarks: dict[str, np.ndarray], vertices: ArrayLike | None = None
+) -> RigEvaluation:
+    """Measure a fitted rig on the corpus ``poses`` (F, 4, 4) it was fitted to (paper §6.1).
+
+    Parameters
+    ----------
+    fitted : FittedRig
+    poses : array-like, shape (F, 4, 4)
+    landmarks : dict
+    vertices : array-like, shape (N, 3), optional
+        Mandible vertices at neutral; the landmark proxy when omitted.
+
+    Returns
+    -------
+    RigEvaluation
+    """
+    fit = fitted.corpus_fit()
+    points, weights = _error_points(landmarks, vertices)
+    errors = weighted_vertex_error(fit.poses, np.asarray(poses, float), points, weights)
+    return RigEvaluation(fit=fit, errors=errors, stats=error_stats(errors))
 
 
 def fit_and_evaluate(
@@ -73,14 +114,15 @@ def fit_and_evaluate(
     vertices: ArrayLike | None = None,
     progress: Progress | None = None,
 ) -> RigEvaluation:
-    """Fit a traditional rig (paper Eq. 8) and measure it (paper §6.1).
+    """Fit a rig of the registry (paper Eq. 8 for the traditional ones) and measure it (paper §6.1).
 
     Parameters
     ----------
     poses : array-like, shape (F, 4, 4)
     landmarks : dict
         ``condyle_left``, ``condyle_right``, ``chin`` (3,) in mm.
-    rig : {"1dof", "3dof", "5dof", "6dof"}
+    rig : str
+        A name of :data:`usdjaw.solve.rigs.RIGS`, e.g. ``"3dof"``.
     vertices : array-like, shape (N, 3), optional
         Mandible vertices at neutral; the landmark proxy when omitted.
     progress : Progress, optional
@@ -90,13 +132,7 @@ def fit_and_evaluate(
     -------
     RigEvaluation
     """
-    frame = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
-    reach = float(np.linalg.norm(landmarks["chin"] - frame[:3, 3]))
-    fit = fit_traditional(poses, frame, rig, rotation_scale=reach, progress=progress)
-    points = proxy_mandible_points(landmarks) if vertices is None else np.asarray(vertices, float)
-    weights = vertex_weights(points, frame, landmarks["chin"])
-    errors = weighted_vertex_error(fit.poses, np.asarray(poses, float), points, weights)
-    return RigEvaluation(fit=fit, errors=errors, stats=error_stats(errors))
+    return evaluate_fitted(get_rig(rig).fit(poses, landmarks, progress=progress), poses, landmarks, vertices)
 
 
 def held_out_errors(
@@ -109,9 +145,10 @@ def held_out_errors(
 ) -> dict[str, np.ndarray]:
     """Per-frame weighted error of rigs fitted on a corpus, on a held-out take.
 
-    A traditional rig keeps the origin it got from the corpus and takes its
-    best parameters for each take frame; the empirical rig is driven by the
-    take's chin points alone (direct manipulation).
+    Each rig reproduces the take with what it got from the corpus
+    (:meth:`FittedRig.reproduce`): a traditional rig keeps its origin and
+    takes its best parameters for each take frame; the empirical rig is
+    driven by the take's chin points alone (direct manipulation).
 
     Parameters
     ----------
@@ -122,8 +159,9 @@ def held_out_errors(
     vertices : array-like, shape (N, 3)
         Mandible at neutral.
     rigs : tuple of str
-        Traditional rigs to evaluate.
+        Registry names of the rigs to fit on the corpus and evaluate.
     empirical : EmpiricalJawRig, optional
+        An empirical rig already fitted on the corpus, evaluated as ``"empirical"``.
 
     Returns
     -------
@@ -131,42 +169,17 @@ def held_out_errors(
     """
     take = np.asarray(take_poses, dtype=np.float64)
     v = np.asarray(vertices, dtype=np.float64)
-    frame0 = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
-    reach = float(np.linalg.norm(landmarks["chin"] - frame0[:3, 3]))
-    weights = vertex_weights(v, frame0, landmarks["chin"])
-    out = {}
-    for rig in rigs:
-        corpus_fit = fit_traditional(corpus_poses, frame0, rig, rotation_scale=reach)
-        take_fit = fit_traditional(take, corpus_fit.frame, rig, fit_origin=False, rotation_scale=reach)
-        out[rig] = weighted_vertex_error(take_fit.poses, take, v, weights)
+    _, weights = _error_points(landmarks, v)
+    fitted = {name: get_rig(name).fit(corpus_poses, landmarks) for name in rigs}
     if empirical is not None:
-        chin = transform_points(take, landmarks["chin"])
-        poses, _ = empirical.pose_from_chin(chin)
-        out["empirical"] = weighted_vertex_error(poses, take, v, weights)
-    return out
+        fitted["empirical"] = EmpiricalRig.wrap(empirical, corpus_poses, landmarks)
+    return {name: weighted_vertex_error(rig.reproduce(take), take, v, weights) for name, rig in fitted.items()}
 
 
 def evaluate_empirical(rig, poses: ArrayLike, landmarks: dict[str, np.ndarray], vertices: ArrayLike | None = None) -> RigEvaluation:
     """The empirical rig driven by a corpus's own chin points, as a :class:`RigEvaluation`.
 
     ``fit.params`` are Phi(p_f) and ``fit.poses`` the rig's poses; the cost is
-    the Eq. 9 value ``1/2 sum |r|^2`` of the rig fit's residual.
+    NaN (see :meth:`FittedEmpiricalRig.corpus_fit`).
     """
-    target = np.asarray(poses, dtype=np.float64)
-    frame0 = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
-    chin = transform_points(target, landmarks["chin"])
-    rig_poses, _ = rig.pose_from_chin(chin)
-    points = proxy_mandible_points(landmarks) if vertices is None else np.asarray(vertices, float)
-    weights = vertex_weights(points, frame0, landmarks["chin"])
-    errors = weighted_vertex_error(rig_poses, target, points, weights)
-    fit = TraditionalFit(
-        rig="empirical",
-        frame=rig.frame,
-        origin_init=frame0[:3, 3].copy(),
-        params=rig.manifold.params(rig.envelope.project(chin)[0]),
-        poses=rig_poses,
-        cost=float("nan"),
-        iterations=0,
-        report=f"RBF manifold, {len(rig.manifold.centers)} centres",
-    )
-    return RigEvaluation(fit=fit, errors=errors, stats=error_stats(errors))
+    return evaluate_fitted(EmpiricalRig.wrap(rig, poses, landmarks), poses, landmarks, vertices)

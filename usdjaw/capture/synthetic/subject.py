@@ -21,7 +21,7 @@ from usdjaw.errors import InputError
 from usdjaw.io.atomic import atomic_outputs
 from usdjaw.io.corpus import save_corpus
 from usdjaw.io.landmarks import save_landmarks
-from usdjaw.io.tracks import write_track
+from usdjaw.io.curves import write_curves
 from usdjaw.solve.transforms import transform_points
 
 __all__ = [
@@ -219,7 +219,7 @@ def write_subject(subject: SyntheticSubject, out_dir: Path | str, force: bool = 
         subject.skull.export(tmp["skull"], file_type="obj")
         tmp["extremal"].write_text(json.dumps(_extremal_document(subject), indent=2) + "\n", encoding="utf-8")
         save_corpus(tmp["take"], subject.take.poses, _times(len(subject.take.poses)))
-        write_track(tmp["chin_track"], "chin", _times(len(subject.take.poses)), subject.take_chin)
+        write_curves(tmp["chin_track"], "chin", _times(len(subject.take.poses)), subject.take_chin)
         tmp["info"].write_text(json.dumps(_info_document(subject), indent=2) + "\n", encoding="utf-8")
     return dict(zip(roles, finals))
 

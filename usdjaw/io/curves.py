@@ -1,4 +1,8 @@
-"""Slider and chin tracks: CSV ``frame,sx,sy,sz`` or ``frame,x,y,z``."""
+"""Slider and chin curves: CSV ``frame,sx,sy,sz`` or ``frame,x,y,z``.
+
+These are animation curves (one value per frame) for ``usdjaw pose`` and
+``usdjaw bake``; optical *tracking* of marker cubes is ``usdjaw.capture.track``.
+"""
 
 from __future__ import annotations
 
@@ -8,15 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from usdjaw.errors import TrackError
+from usdjaw.errors import CurveError
 
-__all__ = ["TRACK_COLUMNS", "read_track", "write_track"]
+__all__ = ["CURVE_COLUMNS", "read_curves", "write_curves"]
 
-TRACK_COLUMNS = {"sliders": ("sx", "sy", "sz"), "chin": ("x", "y", "z")}
+CURVE_COLUMNS = {"sliders": ("sx", "sy", "sz"), "chin": ("x", "y", "z")}
 
 
-def read_track(path: os.PathLike | str, kind: str, contiguous: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Read a track CSV.
+def read_curves(path: os.PathLike | str, kind: str, contiguous: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Read a slider or chin curves CSV.
 
     Parameters
     ----------
@@ -24,7 +28,7 @@ def read_track(path: os.PathLike | str, kind: str, contiguous: bool = False) -> 
     kind : {"sliders", "chin"}
     contiguous : bool
         Require whole, consecutive frame numbers (a bake must not silently
-        interpolate over a hole in the track).
+        interpolate over a hole in the curves).
 
     Returns
     -------
@@ -34,59 +38,59 @@ def read_track(path: os.PathLike | str, kind: str, contiguous: bool = False) -> 
 
     Raises
     ------
-    TrackError
+    CurveError
         Naming the file, the line and the column.
     """
-    columns = TRACK_COLUMNS[kind]
+    columns = CURVE_COLUMNS[kind]
     path = Path(path)
     header = ("frame",) + columns
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise TrackError(f"{path}: track file not found") from None
+        raise CurveError(f"{path}: track file not found") from None
     except UnicodeDecodeError:
-        raise TrackError(f"{path}: not a text CSV file") from None
+        raise CurveError(f"{path}: not a text CSV file") from None
     rows = list(csv.reader(text.splitlines()))
     if not rows or tuple(c.strip() for c in rows[0]) != header:
         got = ",".join(rows[0]) if rows else "an empty file"
-        raise TrackError(f"{path}: the header must be '{','.join(header)}', got {got!r}")
+        raise CurveError(f"{path}: the header must be '{','.join(header)}', got {got!r}")
     frames, values = [], []
     for line, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(header):
-            raise TrackError(f"{path}: line {line} has {len(row)} fields, expected {len(header)}")
+            raise CurveError(f"{path}: line {line} has {len(row)} fields, expected {len(header)}")
         try:
             numbers = [float(c) for c in row]
         except ValueError:
-            raise TrackError(f"{path}: line {line} has a non-numeric value: {','.join(row)!r}") from None
+            raise CurveError(f"{path}: line {line} has a non-numeric value: {','.join(row)!r}") from None
         if not np.isfinite(numbers).all():
             name = header[int(np.flatnonzero(~np.isfinite(numbers))[0])]
-            raise TrackError(f"{path}: line {line} column '{name}' is not finite")
+            raise CurveError(f"{path}: line {line} column '{name}' is not finite")
         frames.append(numbers[0])
         values.append(numbers[1:])
     if not frames:
-        raise TrackError(f"{path}: the track has no rows")
+        raise CurveError(f"{path}: the track has no rows")
     frames_arr = np.asarray(frames)
     if np.any(np.diff(frames_arr) <= 0):
         line = int(np.flatnonzero(np.diff(frames_arr) <= 0)[0]) + 3
-        raise TrackError(f"{path}: frames must increase strictly; line {line} does not")
+        raise CurveError(f"{path}: frames must increase strictly; line {line} does not")
     if contiguous:
         if not np.all(frames_arr == np.round(frames_arr)):
-            raise TrackError(f"{path}: frame numbers must be whole numbers")
+            raise CurveError(f"{path}: frame numbers must be whole numbers")
         gaps = np.flatnonzero(np.diff(frames_arr) != 1)
         if len(gaps):
             first = int(frames_arr[gaps[0]]) + 1
-            raise TrackError(
+            raise CurveError(
                 f"{path}: frames {first}..{int(frames_arr[gaps[0] + 1]) - 1} are missing "
                 f"({len(gaps)} gap(s)); give every frame"
             )
     return frames_arr, np.asarray(values, dtype=np.float64)
 
 
-def write_track(path: os.PathLike | str, kind: str, frames: np.ndarray, values: np.ndarray) -> None:
-    """Write a track CSV at exactly ``path`` (17 significant digits: lossless)."""
-    columns = TRACK_COLUMNS[kind]
+def write_curves(path: os.PathLike | str, kind: str, frames: np.ndarray, values: np.ndarray) -> None:
+    """Write a slider or chin curves CSV at exactly ``path`` (17 significant digits: lossless)."""
+    columns = CURVE_COLUMNS[kind]
     with open(path, "w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(("frame",) + columns)
