@@ -7,8 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from usdjaw.cli.common import run_command
-from usdjaw.io.atomic import check_outputs
-from usdjaw.io.tracks import read_track
+from usdjaw.pipeline.bake import bake_file
 
 __all__ = ["build_parser", "main"]
 
@@ -32,25 +31,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from usdjaw.author.bake import write_animation
-    from usdjaw.author.controls import ControlCurves, read_control_curves
-    from usdjaw.author.rig_files import open_rig
-    from usdjaw.cli.pose import evaluate_track
-
-    check_outputs([args.output], args.force)
-    stage, prim, rig = open_rig(args.rig, args.prim)
-    if args.from_controls:
-        times, values, kind = read_control_curves(stage, prim)
-        controls = None  # the curves stay in the sublayered input, the source of truth
-    else:
-        kind, track = ("sliders", args.sliders) if args.sliders else ("chin", args.chin)
-        times, values = read_track(track, kind, contiguous=True)
-        controls = ControlCurves(times, values, kind)
-    _, _, inside, poses = evaluate_track(rig, kind, values)
-    write_animation(args.output, args.rig, times, poses, rig.frame, controls=controls, force=args.force)
-    print(f"usdjaw bake: {len(times)} frames ({kind}) -> {args.output}")
-    if (~inside).any():
-        print(f"usdjaw bake: {int((~inside).sum())} chin point(s) outside the envelope were projected onto it")
+    kind, curves = ("sliders", args.sliders) if args.sliders else ("chin", args.chin)
+    result = bake_file(args.rig, args.output, curves=None if args.from_controls else curves, kind=kind,
+                       prim=args.prim, force=args.force)
+    print(f"usdjaw bake: {result.frames} frames ({result.kind}) -> {args.output}")
+    if result.evaluation.outside:
+        print(f"usdjaw bake: {result.evaluation.outside} chin point(s) outside the envelope were projected onto it")
     return 0
 
 
