@@ -1,0 +1,228 @@
+"""The evaluation reports: what ``usdjaw report`` does and the demo's report stage.
+
+The rig comparison fits the traditional rigs and measures them and the
+empirical rig on a held-out take (paper Fig. 8, 10); the retargeting report
+measures the full and the reduced adaptation of a rig on the target's take
+(paper Fig. 12). Functions write JSON and plots and return the JSON content;
+:func:`error_table` and :func:`retarget_table` give the text tables the
+command prints. See ``docs/architecture.md``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from usdjaw.io.atomic import atomic_outputs, check_outputs
+from usdjaw.io.corpus import load_corpus
+from usdjaw.io.landmarks import load_landmarks
+from usdjaw.io.mesh import load_mesh_vertices
+from usdjaw.progress import Progress
+from usdjaw.solve.bijectivity import bijectivity_measure
+from usdjaw.solve.empirical_fit import fit_empirical_rig
+from usdjaw.solve.evaluation import error_stats, held_out_errors
+from usdjaw.solve.transforms import transform_points
+
+__all__ = [
+    "REPORT_FILES",
+    "RETARGET_FILES",
+    "RETARGET_MODES",
+    "ReportRun",
+    "write_report",
+    "report_files",
+    "retarget_take_errors",
+    "write_retarget_report",
+    "retarget_report_files",
+    "error_table",
+    "retarget_table",
+]
+
+REPORT_FILES = ("errors.json", "errors.png", "envelope_bijectivity.png", "envelope_centers.png")
+RETARGET_FILES = ("retarget.json", "retarget.png")
+RETARGET_MODES = ("full", "reduced")
+
+
+@dataclass
+class ReportRun:
+    """What a report wrote: ``details`` is the JSON content, ``written`` the files."""
+
+    details: dict
+    written: list[Path]
+
+
+def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False) -> dict:
+    """Evaluate the rigs on the take and write :data:`REPORT_FILES` into ``out``; returns the ``errors.json`` content.
+
+    Parameters
+    ----------
+    out : Path
+    rig : EmpiricalJawRig
+        Fitted on ``corpus``; the traditional rigs are fitted here.
+    corpus, take : Corpus
+        Poses (F, 4, 4) and (T, 4, 4).
+    landmarks : dict
+    vertices : ndarray, shape (N, 3)
+        Mandible at neutral, for the error metric.
+    force : bool
+    """
+    from usdjaw.plot.report import plot_envelope_bijectivity, plot_envelope_centers, plot_error_curves
+
+    errors = held_out_errors(corpus.poses, take.poses, landmarks, vertices, empirical=rig)
+    summary = {name: error_stats(e).to_dict() for name, e in errors.items()}
+    chin = transform_points(corpus.poses, landmarks["chin"])
+    reach = float(np.linalg.norm(landmarks["chin"] - rig.frame[:3, 3]))
+    measure = bijectivity_measure(chin, corpus.poses, rig.frame, reach)
+    details = {
+        **summary,
+        "take_frames": len(take.poses),
+        "corpus_frames": len(corpus.poses),
+        "empirical_rig": rig.stats,
+        "bijectivity_mm": {"median": float(np.median(measure)), "p99": float(np.percentile(measure, 99)),
+                           "max": float(measure.max())},
+        "inputs": {"corpus": corpus.source, "corpus_sha256": corpus.sha256, "take": take.source},
+    }
+    with atomic_outputs([out / name for name in REPORT_FILES], force=force) as (tj, te, tb, tc):
+        tj.write_text(json.dumps(details, indent=2) + "\n", encoding="utf-8")
+        plot_error_curves(errors, te, f"weighted vertex error on the held-out take ({len(take.poses)} frames)")
+        plot_envelope_bijectivity(rig.envelope, chin, measure, tb, "Posselt's envelope: corpus chin points, Eq. 15")
+        plot_envelope_centers(rig.envelope, rig.manifold.centers, tc,
+                              f"Posselt's envelope and the {len(rig.manifold.centers)} RBF centres")
+    return details
+
+
+def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_path: Path, out: Path, *,
+                 n_centers: int | None = None, force: bool = False, progress: Progress | None = None) -> ReportRun:
+    """Fit the empirical rig on a corpus file and write the rig comparison (:func:`write_report`).
+
+    Parameters
+    ----------
+    corpus_path, take_path : Path
+        Corpus the rigs are fitted on and the held-out take (ground truth).
+    landmarks_path, mesh_path : Path
+    out : Path
+    n_centers : int, optional
+        RBF centres; chosen by held-out error when omitted.
+    force : bool
+    progress : Progress, optional
+    """
+    written = [out / name for name in REPORT_FILES]
+    check_outputs(written, force)
+    corpus = load_corpus(corpus_path)
+    take = load_corpus(take_path)
+    landmarks = load_landmarks(landmarks_path)
+    vertices = load_mesh_vertices(mesh_path)
+    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
+    return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force), written)
+
+
+def retarget_take_errors(rig, take_poses, landmarks, vertices) -> np.ndarray:
+    """Per-frame weighted vertex error (T,) of ``rig`` driven by the take's chin points (the report's metric)."""
+    return held_out_errors(take_poses, take_poses, landmarks, vertices, rigs=(), empirical=rig)["empirical"]
+
+
+def write_retarget_report(out: Path, results: dict, take, landmarks, vertices, title: str, inputs: dict,
+                          points=None, force=False) -> dict:
+    """Measure adapted rigs on the target's take and write ``retarget.json``/``retarget.png``; returns the JSON.
+
+    ``results`` maps ``"full"``/``"reduced"`` to :class:`~usdjaw.solve.retarget.RetargetResult`;
+    ``points`` (P, 3) are the target's chin points drawn on the plot.
+    """
+    from usdjaw.plot.report import plot_retarget
+
+    errors = {mode: retarget_take_errors(r.rig, take.poses, landmarks, vertices) for mode, r in results.items()}
+    first = next(iter(results.values()))
+    details = {
+        **{mode: error_stats(e).to_dict() for mode, e in errors.items()},
+        "take_frames": len(take.poses),
+        "alignment_scale": first.scale,
+        "pose_errors": {mode: r.pose_errors for mode, r in results.items()},
+        "inputs": inputs,
+    }
+    with atomic_outputs([out / name for name in RETARGET_FILES], force=force) as (tj, tp):
+        tj.write_text(json.dumps(details, indent=2) + "\n", encoding="utf-8")
+        # The bent envelope depends on the chin points only, so it is the same for both adaptations.
+        plot_retarget(first.aligned_envelope, first.rig.envelope, errors, tp, title,
+                      source_label="reference envelope (aligned, T_C)", adapted_label="adapted envelope",
+                      points=points)
+    return details
+
+
+def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, landmarks_path: Path,
+                          mesh_path: Path, out: Path, *, preset: str = "human", n_centers: int | None = None,
+                          force: bool = False, progress: Progress | None = None) -> ReportRun:
+    """Adapt a USD rig to a target's poses (each of :data:`RETARGET_MODES`) and write the retargeting report.
+
+    Parameters
+    ----------
+    rig_path : Path
+        Reference rig (.usda with a JawRig).
+    poses_path : Path
+        Target poses JSON; its own landmarks give the adaptation's neutral frame, else ``landmarks_path``.
+    take_path, landmarks_path, mesh_path : Path
+        The target's take, landmarks and mandible.
+    out : Path
+    preset : str
+        A name of ``usdjaw.solve.retarget.RETARGET_PRESETS``.
+    n_centers : int, optional
+        RBF centres; the reference rig's count when omitted.
+    force : bool
+    progress : Progress, optional
+    """
+    # Imported here: USD loads only in this mode.
+    from usdjaw.author.rig_files import load_rig
+    from usdjaw.io.target_poses import load_target_poses
+    from usdjaw.solve.retarget import retarget_rig
+
+    written = [out / name for name in RETARGET_FILES]
+    check_outputs(written, force)
+    reference = load_rig(rig_path)
+    target = load_target_poses(poses_path)
+    take = load_corpus(take_path)
+    landmarks = load_landmarks(landmarks_path)
+    vertices = load_mesh_vertices(mesh_path)
+    # The target's neutral frame: the poses file's own landmarks (as `usdjaw retarget` uses), else --landmarks.
+    adapt_landmarks = target.landmarks if target.landmarks is not None else landmarks
+    results = {
+        mode: retarget_rig(reference, target.poses, landmarks=adapt_landmarks, mode=mode, weights=preset,
+                           n_centers=n_centers, progress=progress)
+        for mode in RETARGET_MODES
+    }
+    inputs = {
+        "rig": str(rig_path),
+        "poses": target.source,
+        "poses_sha256": target.sha256,
+        "preset": preset,
+        "adaptation_landmarks": "poses" if target.landmarks is not None else "landmarks",
+        "take": take.source,
+        "take_sha256": take.sha256,
+        "landmarks": str(landmarks_path),
+        "mesh": str(mesh_path),
+    }
+    title = f"retargeting {rig_path.name} to {poses_path.name} ({preset} weights, paper Fig. 12)"
+    points = np.array([p.chin for p in target.poses])
+    details = write_retarget_report(out, results, take, landmarks, vertices, title, inputs, points, force)
+    return ReportRun(details, written)
+
+
+def _table(details: dict, title: str, label: str, names) -> list[str]:
+    lines = [title, f"  {label:<10} {'mean':>9} {'p95':>9} {'max':>9}"]
+    for name in names:
+        if name in details:
+            s = details[name]
+            lines.append(f"  {name:<10} {s['mean_mm']:9.4f} {s['p95_mm']:9.4f} {s['max_mm']:9.4f}")
+    return lines
+
+
+def error_table(details: dict) -> list[str]:
+    """The rig comparison's table (lines of text) from the ``errors.json`` content."""
+    return _table(details, f"weighted vertex error on the held-out take ({details['take_frames']} frames, mm)",
+                  "rig", ("1dof", "3dof", "5dof", "empirical"))
+
+
+def retarget_table(details: dict) -> list[str]:
+    """The retargeting report's table (lines of text) from the ``retarget.json`` content."""
+    return _table(details, f"adapted rigs on the target's take ({details['take_frames']} frames, weighted vertex "
+                  "error, mm)", "adaptation", RETARGET_MODES)

@@ -1,0 +1,91 @@
+"""Retargeting a rig to a new character from a few extremal poses (paper §5.2): what ``usdjaw retarget`` does.
+
+See ``docs/architecture.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from usdjaw.io.atomic import check_outputs
+from usdjaw.io.target_poses import load_target_poses
+from usdjaw.progress import Progress
+from usdjaw.solve.retarget import RETARGET_PRESETS, RetargetResult, RetargetWeights
+
+__all__ = ["RetargetRun", "retarget_weights", "retarget_file"]
+
+
+@dataclass
+class RetargetRun:
+    """What :func:`retarget_file` wrote: the character layer ``path`` and the adaptation ``result``."""
+
+    path: Path
+    result: RetargetResult
+
+    @property
+    def worst_pose_mm(self) -> float:
+        """The largest distance (mm) of an input pose from the adapted rig (pose, else chin)."""
+        return max((e.get("pose_mm", e["chin_mm"]) for e in self.result.pose_errors.values()), default=0.0)
+
+
+def retarget_weights(preset: str = "human", **overrides: float | None) -> RetargetWeights:
+    """A preset of ``RETARGET_PRESETS`` with the given lambda weights replaced (``None`` keeps the preset's)."""
+    base = RETARGET_PRESETS[preset]
+    given = {k: v for k, v in overrides.items() if k in vars(base) and v is not None}
+    return RetargetWeights(**{**vars(base), **given})
+
+
+def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str = "full", preset: str = "human",
+                  lambdas: dict[str, float | None] | None = None, character: Path | None = None,
+                  force: bool = False, progress: Progress | None = None) -> RetargetRun:
+    """Adapt the JawRig in ``rig_path`` to the target poses and write a new character layer.
+
+    Parameters
+    ----------
+    rig_path : Path
+        Reference rig (.usda with a JawRig).
+    poses_path : Path
+        Target poses JSON (front, back, left, right, down).
+    output : Path
+        The new character layer (.usda).
+    mode : {"full", "reduced"}
+    preset : str
+        The weights of ``RETARGET_PRESETS``, named in the layer's provenance and comment.
+    lambdas : dict, optional
+        Weights that replace the preset's (name -> value; None keeps the preset's).
+    character : Path, optional
+        Target character (USD asset or mandible mesh); a standalone rig without it.
+    force : bool
+    progress : Progress, optional
+
+    Returns
+    -------
+    RetargetRun
+    """
+    # Imported here: USD and the solver load only once the request is known to be sound.
+    from usdjaw.author.character_meshes import read_character_meshes
+    from usdjaw.author.rig_files import load_rig, write_rig_asset
+    from usdjaw.solve.retarget import retarget_rig
+
+    check_outputs([output], force)
+    weights = retarget_weights(preset, **(lambdas or {}))
+    reference = load_rig(rig_path)
+    target = load_target_poses(poses_path)
+    meshes = read_character_meshes(character) if character else None
+    result = retarget_rig(reference, target.poses, landmarks=target.landmarks, mode=mode, weights=weights,
+                          progress=progress)
+    provenance = {
+        "retargeted_from": str(rig_path),
+        "poses": str(poses_path),
+        "poses_sha256": target.sha256,
+        "mode": mode,
+        "preset": preset,
+        "character": meshes.mandible.source if meshes else "",
+    }
+    over = f" over {meshes.mandible.source}" if meshes else " (standalone rig)"
+    comment = (f"usdjaw {result.rig.stats['usdjaw']} jaw rig retargeted from {rig_path} to the poses of "
+               f"{poses_path} ({mode} adaptation, {preset} weights){over}")
+    write_rig_asset(output, result.rig, meshes.mandible if meshes else None, meshes.skull if meshes else None,
+                    source=provenance, force=force, comment=comment)
+    return RetargetRun(Path(output), result)
