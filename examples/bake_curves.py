@@ -1,10 +1,10 @@
 """Animate the jaw with spline curves on the rig's sliders and bake them, no CSV involved.
 
 An animator's layer holds only the curves (Ts splines on ``jaw:sx``,
-``jaw:sy``, ``jaw:sz``) over the rig asset; ``usdjaw bake --from-controls``
-turns it into a SkelAnimation layer over it, and the curves stay the source of
-truth. The skinned mandible is then read back through UsdSkel, as a renderer
-would.
+``jaw:sy``, ``jaw:sz``) over the rig asset; ``usdjaw.pipeline.bake.bake_file``
+(what ``usdjaw bake --from-controls`` runs) turns it into a SkelAnimation
+layer over it, and the curves stay the source of truth. The skinned mandible
+is then read back through UsdSkel, as a renderer would.
 
     python examples/bake_curves.py --rig /tmp/jaw/jaw_rig.usda --out /tmp/jaw
 """
@@ -18,7 +18,7 @@ import usdjaw  # noqa: F401  (registers the JawRig schema before any stage is op
 from pxr import Ts, Usd, UsdSkel
 
 from usdjaw.author.stage import create_layer, write_layer
-from usdjaw.cli import bake
+from usdjaw.pipeline.bake import bake_file
 
 # (frame, value) keys: open wide and close, drifting to the left and forward.
 KEYS = {
@@ -60,8 +60,7 @@ def main(argv: list[str] | None = None) -> Path:
     # The curve layer sits beside the rig asset so that it can sublayer it by a relative path.
     curves = write_curve_layer(args.rig.resolve(), args.rig.resolve().parent / "curves.usda")
     anim = args.out / "anim.usda"
-    if bake.main([str(curves), "--from-controls", "-o", str(anim), "--force"]) != 0:
-        raise SystemExit("bake failed")
+    bake_file(curves, anim, force=True)  # no curves CSV: the control curves authored on the layer
 
     stage = Usd.Stage.Open(str(anim))
     cache = UsdSkel.Cache()
