@@ -93,6 +93,11 @@ def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False)
     return details
 
 
+def _load_measure(take_path: Path, landmarks_path: Path, mesh_path: Path):
+    """What a report measures with: the take (Corpus), the landmarks and the mandible's vertices (N, 3)."""
+    return load_corpus(take_path), load_landmarks(landmarks_path), load_mesh_vertices(mesh_path)
+
+
 def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_path: Path, out: Path, *,
                  n_centers: int | None = None, force: bool = False, progress: Progress | None = None) -> ReportRun:
     """Fit the empirical rig on a corpus file and write the rig comparison (:func:`write_report`).
@@ -111,9 +116,7 @@ def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_
     written = [out / name for name in REPORT_FILES]
     check_outputs(written, force)
     corpus = load_corpus(corpus_path)
-    take = load_corpus(take_path)
-    landmarks = load_landmarks(landmarks_path)
-    vertices = load_mesh_vertices(mesh_path)
+    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path)
     rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
     return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force), written)
 
@@ -180,9 +183,7 @@ def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, lan
     check_outputs(written, force)
     reference = load_rig(rig_path)
     target = load_target_poses(poses_path)
-    take = load_corpus(take_path)
-    landmarks = load_landmarks(landmarks_path)
-    vertices = load_mesh_vertices(mesh_path)
+    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path)
     # The target's neutral frame: the poses file's own landmarks (as `usdjaw retarget` uses), else --landmarks.
     adapt_landmarks = target.landmarks if target.landmarks is not None else landmarks
     results = {
