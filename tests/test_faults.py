@@ -427,7 +427,7 @@ def test_two_writers_of_one_output_do_not_both_succeed(base, tmp_path):
     shutil.copytree(base, work, symlinks=True)
     first = _start(BAKE, work)
     time.sleep(0.5)
-    second = _start(BAKE[:-2] + ["--sliders", "sliders.csv", "-o", "new_anim.usda"], work)
+    second = _start(["bake", "rig.usda", "--sliders", "sliders.csv", "-o", "new_anim.usda"], work)
     codes = sorted([first.wait(timeout=300), second.wait(timeout=300)])
     assert codes == [0, 1], (first.stderr.read(), second.stderr.read())
     assert not _leftovers(work)
