@@ -443,7 +443,7 @@ def _mount_tmpfs(where: Path, size: str) -> bool:
 @pytest.fixture
 def small_disk(tmp_path):
     where = tmp_path / "disk"
-    if os.geteuid() != 0 or not _mount_tmpfs(where, "96k"):
+    if os.geteuid() != 0 or not _mount_tmpfs(where, "8k"):
         pytest.skip("needs root to mount a small tmpfs")
     yield where
     subprocess.run(["umount", "-l", str(where)], check=False)

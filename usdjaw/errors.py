@@ -17,6 +17,7 @@ __all__ = [
     "CaptureError",
     "FitError",
     "OutputExistsError",
+    "OutputError",
     "UsdjawWarning",
 ]
 
@@ -55,6 +56,10 @@ class FitError(UsdjawError):
 
 class OutputExistsError(UsdjawError, FileExistsError):
     """An output file exists and ``--force`` was not given."""
+
+
+class OutputError(UsdjawError, OSError):
+    """An output cannot be written there (a folder, read-only, one of the inputs, full disk)."""
 
 
 class UsdjawWarning(UserWarning):

@@ -24,7 +24,7 @@ from pxr import Gf, Sdf, Usd, UsdSkel, Vt
 from usdjaw._version import __version__
 from usdjaw.author.convert import gf_matrix, numpy_matrix, numpy_points, vec3d_array
 from usdjaw.author.stage import millimetres_per_unit
-from usdjaw.errors import InputError
+from usdjaw.errors import InputError, UsdjawError
 from usdjaw.schema import JAW_RIG_TYPE, require_schema
 from usdjaw.solve.envelope import _PIN_TOL, MIN_INTERVALS
 from usdjaw.solve.transforms import RIGID_TOLERANCE, rigidity_error
@@ -49,6 +49,9 @@ SCHEMA_VERSION = 1
 
 #: Versions this usdjaw can read.
 SUPPORTED_SCHEMA_VERSIONS = (1,)
+
+#: Smallest RBF width, as a fraction of the jaw's reach (reference point to frame origin).
+MIN_SIGMA_OF_REACH = 1e-3
 
 #: The jaw joint's path in the skeleton written by :mod:`usdjaw.author.character`.
 DEFAULT_JOINT = "skull/jaw"
@@ -146,7 +149,7 @@ class RigProblem(NamedTuple):
     """One thing wrong with a JawRig prim's data."""
 
     rule: str
-    """Which check: ``finite``, ``sizes``, ``sigmas``, ``sheets`` or ``frame``."""
+    """Which check: ``authored``, ``types``, ``finite``, ``sizes``, ``sigmas``, ``sheets``, ``frame`` or ``poses``."""
     attribute: str
     """The attribute at fault."""
     message: str
@@ -202,6 +205,15 @@ def _data_problems(
         problems.append(
             RigProblem("sigmas", SIGMAS, f"has {len(bad)} widths that are not positive (first: index {bad[0]}, {arrays[SIGMAS][bad[0]]:g})")
         )
+    elif np.isfinite(arrays[SIGMAS]).all() and np.isfinite(frame).all() and np.isfinite(arrays[REFERENCE_POINT]).all():
+        # Far below any fitted width (3-7 mm on a 95 mm jaw), 1 / sigma^2 overflows
+        # and the map poses NaN; a thousandth of the jaw's reach is the floor.
+        floor = MIN_SIGMA_OF_REACH * float(np.linalg.norm(arrays[REFERENCE_POINT] - frame[:3, 3]))
+        if np.any(arrays[SIGMAS] < floor):
+            bad = np.flatnonzero(arrays[SIGMAS] < floor)
+            problems.append(RigProblem(
+                "sigmas", SIGMAS, f"has {len(bad)} widths below {floor:.3g} mm, a thousandth of the jaw's reach "
+                f"(first: index {bad[0]}, {arrays[SIGMAS][bad[0]]:g}); the map cannot be evaluated, refit the rig"))
     if len(arrays[WEIGHTS]) != 6 * n:
         problems.append(
             RigProblem("sizes", WEIGHTS, f"has {len(arrays[WEIGHTS])} values; {n} centres need 6 * N = {6 * n} (N x 6, row-major)")
@@ -224,7 +236,43 @@ def _data_problems(
                         f"has a last row (sy = 1) that is not the single bottom point B: its nodes are up to {worst:.3g} mm from it",
                     )
                 )
+    if not problems:
+        problems += _posing_problems(frame, resolution, arrays)
     return problems
+
+
+def _posing_problems(frame: np.ndarray, resolution: tuple[int, int], arrays: Mapping[str, np.ndarray]) -> list[RigProblem]:
+    """The rig evaluated on a lattice of sliders: every pose finite and rigid, or the attribute to blame.
+
+    So that a rig the rules pass always poses: 5^3 slider values, ~1 ms.
+    """
+    from usdjaw.solve.empirical import EmpiricalJawRig
+    from usdjaw.solve.envelope import Envelope
+    from usdjaw.solve.manifold import RBFManifold
+
+    ny, nx = resolution
+    grid = (ny + 1, nx + 1, 3)
+    try:
+        envelope = Envelope(arrays[POSTERIOR].reshape(grid), arrays[ANTERIOR].reshape(grid),
+                            arrays[MIDDLE].reshape(-1, *grid) if len(arrays[MIDDLE]) else None)
+    except (ValueError, UsdjawError) as exc:
+        return [RigProblem("sheets", POSTERIOR, f"do not form an envelope ({exc})")]
+    try:
+        manifold = RBFManifold(arrays[CENTERS], arrays[SIGMAS], arrays[WEIGHTS].reshape(-1, 6))
+    except (ValueError, UsdjawError) as exc:
+        return [RigProblem("poses", WEIGHTS, f"do not form an RBF map ({exc})")]
+    rig = EmpiricalJawRig(frame=frame, reference_point=arrays[REFERENCE_POINT], envelope=envelope, manifold=manifold)
+    lattice = np.stack(np.meshgrid(*[np.linspace(0.0, 1.0, 5)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    with np.errstate(all="ignore"):
+        poses = rig.pose_from_sliders(lattice)
+    finite = np.isfinite(poses).all(axis=(1, 2))
+    if not finite.all():
+        at = lattice[np.flatnonzero(~finite)[0]].tolist()
+        return [RigProblem("poses", WEIGHTS, f"with {SIGMAS} and {CENTERS} pose the jaw with NaN or infinite "
+                           f"values (first at sliders {at}); refit the rig")]
+    if np.max(rigidity_error(poses)) > RIGID_TOLERANCE:
+        return [RigProblem("poses", WEIGHTS, "pose the jaw with non-rigid transforms; refit the rig")]
+    return []
 
 
 def schema_version_problem(prim: Usd.Prim) -> str | None:
@@ -275,18 +323,47 @@ def _stored_arrays(prim: Usd.Prim, scale: float) -> tuple[np.ndarray, tuple[int,
     return frame, (int(ny), int(nx)), arrays
 
 
+#: The data attributes a rig cannot be posed without (``jaw:envelope:middle`` is optional).
+REQUIRED = (FRAME, REFERENCE_POINT, RESOLUTION, POSTERIOR, ANTERIOR, CENTERS, SIGMAS, WEIGHTS)
+
+
+def _stored_problems(prim: Usd.Prim) -> list[RigProblem]:
+    """Data attributes that are not authored, or authored with another type than the schema's.
+
+    A deleted ``jaw:frame`` reads as the schema's fallback (the identity) and
+    poses the jaw millimetres off; a hand-edited type cannot be read at all.
+    """
+    definition = prim.GetPrimDefinition()
+    problems = []
+    for name in (*REQUIRED, MIDDLE):
+        attr = prim.GetAttribute(name)
+        want = definition.GetAttributeDefinition(name).GetTypeName()
+        if not attr or not attr.HasAuthoredValue():
+            if name != MIDDLE:
+                problems.append(RigProblem("authored", name, "is not authored; the rig cannot pose the jaw without "
+                                           "it (restore the file usdjaw wrote, or refit)"))
+        elif attr.GetTypeName() != want:
+            problems.append(RigProblem("types", name, f"is authored as {attr.GetTypeName()}, but the JawRig schema "
+                                       f"says {want}; restore the file usdjaw wrote, or refit"))
+    return problems
+
+
 def jaw_rig_problems(prim: Usd.Prim) -> list[RigProblem]:
     """What is wrong with a JawRig prim's data (not its relationships; see :mod:`usdjaw.author.validate`).
 
     Raises
     ------
     InputError
-        When ``prim`` is not a JawRig or has a schema version this usdjaw does not know.
+        When ``prim`` is not a JawRig, has a schema version this usdjaw does
+        not know, or its stage's ``metersPerUnit`` is not a positive number.
     """
     _require_rig(prim)
     version = schema_version_problem(prim)
     if version:
         raise InputError(f"{prim.GetPath()}: {version}")
+    problems = _stored_problems(prim)
+    if problems:
+        return problems
     frame, resolution, arrays = _stored_arrays(prim, millimetres_per_unit(prim.GetStage()))
     return _data_problems(frame, resolution, arrays)
 

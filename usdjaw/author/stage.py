@@ -13,17 +13,20 @@ input authored in other units is converted rather than misread.
 
 from __future__ import annotations
 
+import math
 import os
+import re
 from pathlib import Path
 
 from pxr import Sdf, Usd, UsdGeom
 
 import usdjaw
 from usdjaw.errors import InputError
-from usdjaw.io.atomic import atomic_outputs
+from usdjaw.io.atomic import OutputError, atomic_outputs
 from usdjaw.schema import require_schema
 
 __all__ = [
+    "usd_error_text",
     "METERS_PER_UNIT",
     "UP_AXIS",
     "DEFAULT_FPS",
@@ -106,9 +109,28 @@ def write_layer(layer: Sdf.Layer, path: os.PathLike | str, force: bool = False) 
         When ``path`` exists and ``force`` is False.
     """
     with atomic_outputs([path], force=force) as (temp,):
-        if not layer.Export(str(temp)):
-            raise OSError(f"{path}: USD could not write the layer")
+        try:
+            written = layer.Export(str(temp))
+        except Exception as exc:  # Tf.ErrorException: a full disk, a format USD cannot write
+            text = usd_error_text(exc)
+            if "No space left" in text:
+                raise OutputError(f"{path}: no space left on the device; free some space or write elsewhere") from None
+            raise OutputError(f"{path}: USD could not write the layer ({text})") from None
+        if not written:
+            raise OutputError(f"{path}: USD could not write the layer")
     return Path(path)
+
+
+_TF_MESSAGE = re.compile(r"Error in '[^']*' at line \d+ in file [^:]* : '(.*?)'\s*(?=\n\s*Error in|$)", re.S)
+
+
+def usd_error_text(exc: BaseException) -> str:
+    """The messages of a ``Tf.ErrorException`` without USD's C++ function names and source lines."""
+    text = str(exc)
+    messages = [m.strip() for m in _TF_MESSAGE.findall(text)]
+    # "Failed to open layer @x@" only repeats what the caller says already.
+    unique = list(dict.fromkeys(m for m in messages if m and not m.startswith("Failed to open layer")))
+    return "; ".join(unique) if unique else text.strip()
 
 
 def open_stage(path: os.PathLike | str) -> Usd.Stage:
@@ -123,17 +145,31 @@ def open_stage(path: os.PathLike | str) -> Usd.Stage:
     """
     require_schema()
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a USD file; give the layer's path")
     if not path.is_file():
         raise InputError(f"{path}: USD file not found")
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Exception as exc:  # pxr raises Tf.ErrorException for unreadable layers
-        raise InputError(f"{path}: USD cannot open it ({str(exc).strip()})") from None
+        raise InputError(f"{path}: USD cannot open it ({usd_error_text(exc)}); is it a .usda/.usdc/.usdz "
+                         "layer?") from None
     if stage is None:
         raise InputError(f"{path}: USD cannot open it")
     return stage
 
 
 def millimetres_per_unit(stage: Usd.Stage) -> float:
-    """Millimetres per stage unit (1 for usdjaw's own layers; USD's fallback is centimetres)."""
-    return UsdGeom.GetStageMetersPerUnit(stage) * 1000.0
+    """Millimetres per stage unit (1 for usdjaw's own layers; USD's fallback is centimetres).
+
+    Raises
+    ------
+    InputError
+        When the stage's ``metersPerUnit`` is not a positive finite number.
+    """
+    meters = UsdGeom.GetStageMetersPerUnit(stage)
+    if not (isinstance(meters, (int, float)) and math.isfinite(meters) and meters > 0):
+        layer = stage.GetRootLayer()
+        raise InputError(f"{layer.realPath or layer.identifier}: metersPerUnit is {meters!r}; it must be a positive "
+                         "number (0.001 for millimetres, 0.01 for centimetres, 1 for metres)")
+    return meters * 1000.0

@@ -34,16 +34,12 @@ import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
-from usdjaw.errors import InputError, OutputExistsError, UsdjawError
+from usdjaw.errors import InputError, OutputError, OutputExistsError, UsdjawError
 
 __all__ = ["check_outputs", "check_input_file", "atomic_outputs", "leftovers", "remove_leftovers", "OutputError"]
 
 _TMP_TAG, _OLD_TAG = "usdjaw-tmp", "usdjaw-old"
 _LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?P<tag>usdjaw-tmp|usdjaw-old)-(?P<pid>\d+)-[^.]+(\..*)?$")
-
-
-class OutputError(UsdjawError, OSError):
-    """An output cannot be written there (a folder, read-only, one of the inputs, full disk)."""
 
 
 def _same_file(a: Path, b: Path) -> bool:
