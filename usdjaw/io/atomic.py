@@ -26,6 +26,7 @@ See ``docs/architecture.md#outputs``.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import errno
 import os
 import re
@@ -36,7 +37,8 @@ from pathlib import Path
 
 from usdjaw.errors import InputError, OutputError, OutputExistsError, UsdjawError
 
-__all__ = ["check_outputs", "check_input_file", "atomic_outputs", "leftovers", "remove_leftovers", "OutputError"]
+__all__ = ["check_outputs", "check_input_file", "atomic_outputs", "one_unit", "leftovers", "remove_leftovers",
+           "OutputError"]
 
 _TMP_TAG, _OLD_TAG = "usdjaw-tmp", "usdjaw-old"
 _LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?P<tag>usdjaw-tmp|usdjaw-old)-(?P<pid>\d+)-[^.]+(\..*)?$")
@@ -162,6 +164,46 @@ def remove_leftovers(folder: os.PathLike | str, name: str | None = None) -> list
     return done
 
 
+class _Unit:
+    """Outputs of several writers, published together at the end of :func:`one_unit`."""
+
+    def __init__(self) -> None:
+        self.temps: list[Path] = []
+        self.finals: list[Path] = []
+        self.force = True
+
+    def add(self, temps: list[Path], finals: list[Path], force: bool) -> None:
+        self.temps += temps
+        self.finals += finals
+        self.force = self.force and force
+
+
+_unit: contextvars.ContextVar[_Unit | None] = contextvars.ContextVar("usdjaw_output_unit", default=None)
+
+
+@contextlib.contextmanager
+def one_unit() -> Iterator[None]:
+    """Publish every :func:`atomic_outputs` block inside as one unit, at the end, or none of them.
+
+    For commands with several outputs written by different writers (a rig
+    file and a fit folder): an error or a signal anywhere inside leaves every
+    previous output as it was and no new one.
+    """
+    if _unit.get() is not None:  # already inside a unit: that one publishes
+        yield
+        return
+    unit = _Unit()
+    token = _unit.set(unit)
+    try:
+        yield
+        _publish(unit.temps, unit.finals, unit.force)
+    finally:
+        _unit.reset(token)
+        for temp in unit.temps:
+            with contextlib.suppress(FileNotFoundError):
+                temp.unlink()
+
+
 @contextlib.contextmanager
 def atomic_outputs(paths: Sequence[os.PathLike | str], force: bool = False,
                    inputs: Iterable[os.PathLike | str | None] = ()) -> Iterator[list[Path]]:
@@ -215,7 +257,12 @@ def atomic_outputs(paths: Sequence[os.PathLike | str], force: bool = False,
             if bad is None:
                 raise
             raise _output_error(finals[temps.index(bad)], exc) from None
-        _publish(temps, finals, force)
+        unit = _unit.get()
+        if unit is not None:
+            unit.add(temps, finals, force)
+            temps = []  # the unit publishes and removes them
+        else:
+            _publish(temps, finals, force)
     finally:
         for temp in temps:
             with contextlib.suppress(FileNotFoundError):

@@ -11,7 +11,8 @@ import numpy as np
 from usdjaw.errors import LandmarkError
 from usdjaw.solve.frame import jaw_axes
 
-__all__ = ["LANDMARK_KEYS", "UNITS_TO_MM", "load_landmarks", "save_landmarks", "check_landmarks"]
+__all__ = ["LANDMARK_KEYS", "UNITS_TO_MM", "load_landmarks", "save_landmarks", "check_landmarks", "check_point",
+           "likely_units"]
 
 LANDMARK_KEYS = ("condyle_left", "condyle_right", "chin")
 
@@ -30,31 +31,72 @@ def check_landmarks(data: object, source: str) -> dict[str, np.ndarray]:
     if not isinstance(data, dict):
         raise LandmarkError(f"{source}: landmarks must be a JSON object with keys {', '.join(LANDMARK_KEYS)}")
     units = data.get("units", "mm")
-    if units not in UNITS_TO_MM:
+    if not isinstance(units, str) or units not in UNITS_TO_MM:
         raise LandmarkError(f"{source}: 'units' is {units!r}; use one of {', '.join(UNITS_TO_MM)}")
     missing = [k for k in LANDMARK_KEYS if k not in data]
     if missing:
         raise LandmarkError(f"{source}: missing landmark key(s) {', '.join(missing)}; each is [x, y, z]")
-    out = {}
-    for key in LANDMARK_KEYS:
-        value = data[key]
-        try:
-            point = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise LandmarkError(f"{source}: '{key}' must be three numbers [x, y, z], got {value!r}") from None
-        if point.shape != (3,) or not np.isfinite(point).all():
-            raise LandmarkError(f"{source}: '{key}' must be three finite numbers [x, y, z], got {value!r}")
-        out[key] = point * UNITS_TO_MM[units]
+    out = {key: check_point(data[key], source, key) * UNITS_TO_MM[units] for key in LANDMARK_KEYS}
     try:
-        jaw_axes(out["condyle_left"], out["condyle_right"], out["chin"])
+        axes = jaw_axes(out["condyle_left"], out["condyle_right"], out["chin"])
     except ValueError as exc:
         raise LandmarkError(f"{source}: degenerate landmarks: {exc}") from None
+    if axes[1, 1] < 0.0:
+        # y = z x x points down: the subject's left condyle is on -X. Fitting
+        # would go on and mirror every slider.
+        raise LandmarkError(
+            f"{source}: condyle_left is on the subject's right (the jaw frame's y axis points down); the condyles "
+            "are probably swapped: skull space has +X to the subject's left and +Y up (docs/conventions.md)"
+        )
+    width = float(np.linalg.norm(out["condyle_left"] - out["condyle_right"]))
+    if not MIN_CONDYLE_WIDTH_MM <= width <= MAX_CONDYLE_WIDTH_MM:
+        likely = likely_units(width / UNITS_TO_MM[units], TYPICAL_CONDYLE_WIDTH_MM)
+        raise LandmarkError(
+            f"{source}: the condyles are {width:.4g} mm apart (declared units {units!r}); a jaw's are "
+            f"{MIN_CONDYLE_WIDTH_MM:g}-{MAX_CONDYLE_WIDTH_MM:g} mm apart (human ~{TYPICAL_CONDYLE_WIDTH_MM:g})"
+            + (f"; the values look like {likely}: set \"units\": \"{likely}\"" if likely and likely != units else "")
+        )
     return out
+
+
+#: Plausible intercondylar distances: small creatures to 3x-scaled ones and more (human ~100 mm).
+MIN_CONDYLE_WIDTH_MM, MAX_CONDYLE_WIDTH_MM, TYPICAL_CONDYLE_WIDTH_MM = 10.0, 600.0, 100.0
+
+
+def likely_units(raw: float, typical_mm: float) -> str | None:
+    """The unit ("mm", "cm" or "m") in which the number ``raw`` is a length closest to ``typical_mm``."""
+    if not (np.isfinite(raw) and raw > 0):
+        return None
+    return min(UNITS_TO_MM, key=lambda u: abs(np.log(raw * UNITS_TO_MM[u] / typical_mm)))
+
+
+def check_point(value: object, source: str, key: str) -> np.ndarray:
+    """Three finite JSON numbers (not booleans, not strings) as a float64 (3,) array.
+
+    Raises
+    ------
+    LandmarkError
+        Naming the source and the key.
+    """
+    if (not isinstance(value, (list, tuple)) or len(value) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+        raise LandmarkError(f"{source}: '{key}' must be three numbers [x, y, z], got {value!r}")
+    point = np.asarray(value, dtype=np.float64)
+    if not np.isfinite(point).all() or np.abs(point).max() > MAX_COORDINATE_MM:
+        raise LandmarkError(f"{source}: '{key}' must be three finite numbers within {MAX_COORDINATE_MM:g} mm of the "
+                            f"origin, got {value!r}")
+    return point
+
+
+#: No landmark lies farther from the skull-space origin than this (10 m).
+MAX_COORDINATE_MM = 1e4
 
 
 def load_landmarks(path: os.PathLike | str) -> dict[str, np.ndarray]:
     """Read and validate a landmarks file; points in millimetres, shape (3,)."""
     path = Path(path)
+    if path.is_dir():
+        raise LandmarkError(f"{path}: is a folder, not a landmarks file; give the JSON file's path")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:

@@ -16,11 +16,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from usdjaw.errors import InputError
-from usdjaw.io.atomic import check_outputs
+from usdjaw.io.atomic import check_outputs, one_unit
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.fit_files import fit_output_paths, write_fit_outputs
 from usdjaw.io.landmarks import load_landmarks
 from usdjaw.io.mesh import load_mesh
+from usdjaw.io.units import check_corpus_matches_landmarks, check_mesh_matches_landmarks
 from usdjaw.progress import Progress
 from usdjaw.solve.evaluation import RigEvaluation, evaluate_fitted
 from usdjaw.solve.rigs import FittedRig, get_rig
@@ -159,13 +160,17 @@ def fit_files(
     kind = get_rig(rig)
     if rig_path is not None and not kind.writes_usd:
         raise InputError(f"{rig_path}: the {rig} rig is not written as USD; give out_dir for fit.json and fit.npz")
-    check_outputs((fit_output_paths(out_dir) if out_dir else []) + ([rig_path] if rig_path else []), force)
+    inputs = [corpus_path, landmarks_path, mesh_path, skull_path]
+    check_outputs((fit_output_paths(out_dir) if out_dir else []) + ([rig_path] if rig_path else []), force, inputs)
     corpus = load_corpus(corpus_path)
     landmarks = load_landmarks(landmarks_path)
     mandible = load_mesh(mesh_path) if mesh_path else None
     skull = load_mesh(skull_path) if skull_path else None
     vertices = None if mandible is None else np.asarray(mandible.vertices, dtype=np.float64)
     kind.check_corpus(len(corpus), corpus.source)
+    check_corpus_matches_landmarks(corpus.poses, corpus.source, landmarks, str(landmarks_path))
+    if vertices is not None:
+        check_mesh_matches_landmarks(vertices, str(mesh_path), landmarks, str(landmarks_path))
     provenance = {
         "corpus": str(corpus_path),
         "corpus_sha256": corpus.sha256,
@@ -174,13 +179,14 @@ def fit_files(
     }
     result = fit_rig(corpus.poses, landmarks, rig, vertices=vertices, n_centers=n_centers, progress=progress)
     run = FitRun(result, len(corpus))
-    if rig_path is not None:
-        from usdjaw.author.rig_files import write_rig_asset
+    with one_unit():  # the rig and the fit folder appear together, or neither
+        if rig_path is not None:
+            from usdjaw.author.rig_files import write_rig_asset
 
-        model = result.fitted.model
-        run.written.append(write_rig_asset(
-            rig_path, model, mandible, skull, bijectivity=bijectivity_guides(model, corpus.poses, landmarks),
-            corpus_sha256=corpus.sha256, source=provenance, force=force))
-    if out_dir is not None:
-        run.written += write_fit_outputs(out_dir, result.evaluation, provenance, force=force)
+            model = result.fitted.model
+            run.written.append(write_rig_asset(
+                rig_path, model, mandible, skull, bijectivity=bijectivity_guides(model, corpus.poses, landmarks),
+                corpus_sha256=corpus.sha256, source=provenance, force=force))
+        if out_dir is not None:
+            run.written += write_fit_outputs(out_dir, result.evaluation, provenance, force=force)
     return run

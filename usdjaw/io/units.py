@@ -1,0 +1,100 @@
+"""Cross-checks between inputs that each look fine alone: do landmarks, mesh and corpus share units?
+
+A landmarks file declared in cm but written in mm, a mandible exported in
+metres, a corpus with metre translations: each file passes its own reader,
+and the fit then runs for minutes and fails far away ("no protrusion"), or
+succeeds 400 mm off. These checks run before any work and name both files
+and the unit the numbers most likely are in. See docs/file-formats.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from usdjaw.errors import InputError
+from usdjaw.io.landmarks import likely_units
+
+__all__ = ["check_mesh_matches_landmarks", "check_corpus_matches_landmarks"]
+
+#: Mesh bounding-box diagonal over the condyle-to-chin distance: 1.2-1.6 for the
+#: synthetic humans and the creature; outside this range the mesh is in other units.
+MESH_TO_JAW = (0.3, 5.0)
+
+#: How far a landmark may lie from the nearest mesh vertex, as a fraction of the jaw length.
+LANDMARK_TO_MESH = 0.25
+
+#: Largest corpus translation over the jaw length: 0.1-0.25 for the synthetic subjects
+#: (a protrusion moves the condyles ~10 mm). Far below, translations are in metres.
+CORPUS_TRANSLATION_TO_JAW = (2e-3, 5.0)
+
+
+def _jaw_length(landmarks) -> float:
+    mid = 0.5 * (landmarks["condyle_left"] + landmarks["condyle_right"])
+    return float(np.linalg.norm(landmarks["chin"] - mid))
+
+
+def check_mesh_matches_landmarks(vertices: np.ndarray, mesh_source: str, landmarks, landmarks_source: str) -> None:
+    """The mandible mesh and the landmarks describe the same jaw in the same units.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (N, 3)
+        The mesh's vertices as read (mm assumed).
+    mesh_source, landmarks_source : str
+        File names for the message.
+    landmarks : mapping
+        ``condyle_left``, ``condyle_right``, ``chin`` (mm).
+
+    Raises
+    ------
+    InputError
+        When the mesh's size disagrees with the landmarks, or a landmark lies
+        far from the mesh; naming both files, the sizes and the likely unit.
+    """
+    jaw = _jaw_length(landmarks)
+    lo, hi = np.min(vertices, axis=0), np.max(vertices, axis=0)
+    diagonal = float(np.linalg.norm(hi - lo))
+    ratio = diagonal / jaw
+    if not MESH_TO_JAW[0] <= ratio <= MESH_TO_JAW[1]:
+        unit = likely_units(diagonal, 1.4 * jaw)
+        hint = f"; the mesh looks like it is in {unit}: convert it to mm" if unit not in (None, "mm") else ""
+        raise InputError(
+            f"{mesh_source}: spans {diagonal:.4g} mm, but {landmarks_source} puts the chin {jaw:.4g} mm from the "
+            f"condyles (a mandible spans {MESH_TO_JAW[0]:g}-{MESH_TO_JAW[1]:g}x that){hint}; meshes are read in mm"
+        )
+    for key in ("chin", "condyle_left", "condyle_right"):
+        gap = float(np.sqrt(np.min(np.sum((vertices - landmarks[key]) ** 2, axis=1))))
+        if gap > LANDMARK_TO_MESH * jaw:
+            raise InputError(
+                f"{landmarks_source}: '{key}' is {gap:.4g} mm from the nearest vertex of {mesh_source} (at most "
+                f"{LANDMARK_TO_MESH * jaw:.3g} mm for this jaw); are the landmarks and the mesh from the same "
+                "subject, in the same space and units?"
+            )
+
+
+def check_corpus_matches_landmarks(poses: np.ndarray, corpus_source: str, landmarks, landmarks_source: str) -> None:
+    """The corpus' translations are jaw-sized in the landmarks' millimetres.
+
+    Parameters
+    ----------
+    poses : ndarray, shape (F, 4, 4)
+        Jaw poses relative to the skull.
+
+    Raises
+    ------
+    InputError
+        When the largest translation is implausibly small (metres) or large
+        for this jaw; naming both files and the likely unit.
+    """
+    jaw = _jaw_length(landmarks)
+    reach = float(np.max(np.linalg.norm(poses[:, :3, 3], axis=1)))
+    ratio = reach / jaw
+    if CORPUS_TRANSLATION_TO_JAW[0] <= ratio <= CORPUS_TRANSLATION_TO_JAW[1]:
+        return
+    unit = likely_units(reach, 0.15 * jaw)
+    hint = f"; the translations look like {unit}: convert the corpus to mm" if unit not in (None, "mm") else ""
+    raise InputError(
+        f"{corpus_source}: the largest jaw translation is {reach:.4g}, but {landmarks_source} puts the chin "
+        f"{jaw:.4g} mm from the condyles (a jaw moves its condyles {CORPUS_TRANSLATION_TO_JAW[0] * jaw:.2g}-"
+        f"{CORPUS_TRANSLATION_TO_JAW[1] * jaw:.3g} mm){hint}; poses are in mm, column-vector 4x4"
+    )
