@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import capture_fixtures as cf
-from usdjaw.capture.geometry import camera_block, project
+from usdjaw.capture.geometry import camera_block, project_with_camera_jacobian
 from usdjaw.capture.render import BoardSpec, board_target, calibration_board_poses, image_path, load_board, save_board
 from usdjaw.capture.rig_layout import face_corners, load_cameras, load_cubes, save_cameras, save_cubes
 from usdjaw.errors import CaptureError, OutputExistsError
@@ -37,7 +37,7 @@ def _visible_tags(r, poses, cam):
             corners = face_corners(face, r.layout.cube_size_mm, r.layout.tag_size_mm) @ pose[:3, :3].T + pose[:3, 3]
             normal = np.cross(corners[1] - corners[0], corners[3] - corners[0])
             normal = -normal / np.linalg.norm(normal)
-            view = cam.centre - corners.mean(0)
+            view = cam.center - corners.mean(0)
             cos = normal @ view / np.linalg.norm(view)
             if cos > 0:
                 out[tag] = corners, cos
@@ -52,10 +52,10 @@ def test_rig_is_the_papers(scene):
         assert sum(n.startswith(side) for n in names) == 2
     target = board_target(cf.subject().landmarks)
     for cam in r.cameras:
-        assert 250 <= np.linalg.norm(cam.centre - target) <= 400
+        assert 250 <= np.linalg.norm(cam.center - target) <= 400
         assert images[cam.name].shape == (cam.height, cam.width) and images[cam.name].dtype == np.uint8
         # The mouth is in front of every camera and inside its image.
-        uv = project(target[None], camera_block(cam.K, cam.dist, cam.R, cam.t))[0]
+        uv = project_with_camera_jacobian(target[None], camera_block(cam.K, cam.dist, cam.R, cam.t))[0]
         assert 0 < uv[0] < cam.width and 0 < uv[1] < cam.height
     assert len(r.layout.cubes) == 4 and {c.bone for c in r.layout.cubes} == {"skull", "jaw"}
 
@@ -76,7 +76,7 @@ def test_detected_tags_are_where_the_truth_projects_them(scene):
             # (biased by blur and foreshortening, which the photometric step
             # removes) sit near the true projection, in OpenCV's order.
             corners3d, cos = visible[int(tag)]
-            err = np.linalg.norm(c.reshape(4, 2) - project(corners3d, block), axis=1)
+            err = np.linalg.norm(c.reshape(4, 2) - project_with_camera_jacobian(corners3d, block), axis=1)
             # At grazing views (cos < 0.5, steeper than 60 degrees) the bias reaches ~3 px.
             assert err.max() < (1.5 if cos > 0.5 else 3.5), (cam.name, int(tag), cos, err)
             errors.append(err)
@@ -89,7 +89,7 @@ def test_nearer_cube_hides_the_one_behind():
     cam = next(c for c in r.cameras if c.name == "front_a")
     poses = np.stack([c.pose_in_bone for c in r.layout.cubes])
     # Put the skull_right cube 25 mm straight in front of skull_left, towards front_a.
-    towards = cam.centre - poses[0, :3, 3]
+    towards = cam.center - poses[0, :3, 3]
     poses[1] = poses[0].copy()
     poses[1, :3, 3] += 25.0 * towards / np.linalg.norm(towards)
     corners, ids, _ = _detector().detectMarkers(r.render_cubes(poses, 0)["front_a"])
@@ -113,7 +113,7 @@ def test_charuco_corners_match_the_board_pose():
             if ids is None:
                 continue
             world = chess[ids.ravel()] @ pose[:3, :3].T + pose[:3, 3]
-            truth = project(world, camera_block(cam.K, cam.dist, cam.R, cam.t))
+            truth = project_with_camera_jacobian(world, camera_block(cam.K, cam.dist, cam.R, cam.t))
             errors.append(np.linalg.norm(corners.reshape(-1, 2) - truth, axis=1))
     errors = np.concatenate(errors)
     # Saddle-point corners are nearly unbiased; a few at grazing views stray.
@@ -130,7 +130,7 @@ def test_lens_distortion_is_rendered():
     visible = _visible_tags(r, poses, cam)
     block = camera_block(cam.K, cam.dist, cam.R, cam.t)
     for c, tag in zip(corners, ids.ravel()):
-        assert np.linalg.norm(c.reshape(4, 2) - project(visible[int(tag)][0], block), axis=1).max() < 3.0
+        assert np.linalg.norm(c.reshape(4, 2) - project_with_camera_jacobian(visible[int(tag)][0], block), axis=1).max() < 3.0
 
 
 def test_sequence_files_follow_design_8(tmp_path):
@@ -164,7 +164,7 @@ def test_json_round_trips_and_errors(tmp_path):
     back = load_cameras(tmp_path / "cams.json")
     for a, b in zip(r.cameras, back):
         np.testing.assert_allclose(a.K, b.K)
-        np.testing.assert_allclose(a.centre, b.centre)
+        np.testing.assert_allclose(a.center, b.center)
     save_cubes(tmp_path / "cubes.json", r.layout)
     assert load_cubes(tmp_path / "cubes.json").tag_index() == r.layout.tag_index()
     save_board(tmp_path / "board.json", BoardSpec())

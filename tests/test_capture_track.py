@@ -311,17 +311,17 @@ def test_roi_detection_falls_back_when_a_cube_jumps(moving):
 
 
 def test_analytic_jacobians_match_finite_differences():
-    from usdjaw.capture.geometry import object_point_jacobian, project, project_points, robustify
+    from usdjaw.capture.geometry import object_point_jacobian, project_with_camera_jacobian, project_with_point_jacobian, robustify
 
     rng = np.random.default_rng(4)
     cam = np.array([0.1, -0.2, 0.3, 5.0, -3.0, 300.0, 1600, 1610, 480, 300, -0.1, 0.05, 0.001, -0.002, 0.01])
     pts = rng.normal(0, 20, (7, 3))
-    uv, d_cam, d_pts = project(pts, cam, jacobian=True)
-    uv2, d_pts2 = project_points(pts, cam, jacobian=True)
+    uv, d_cam, d_pts = project_with_camera_jacobian(pts, cam, jacobian=True)
+    uv2, d_pts2 = project_with_point_jacobian(pts, cam, jacobian=True)
     np.testing.assert_allclose(uv2, uv, atol=1e-9)
     np.testing.assert_allclose(d_pts2, d_pts, atol=1e-9)
     h = 1e-6
-    num = np.stack([(project_points(pts + h * e, cam) - project_points(pts - h * e, cam)) / (2 * h)
+    num = np.stack([(project_with_point_jacobian(pts + h * e, cam) - project_with_point_jacobian(pts - h * e, cam)) / (2 * h)
                     for e in np.eye(3)], axis=2)
     np.testing.assert_allclose(d_pts, num, rtol=1e-5, atol=1e-5)
     pose = np.array([0.3, -0.1, 0.2, 1.0, 2.0, 3.0])
@@ -332,13 +332,13 @@ def test_analytic_jacobians_match_finite_differences():
     num = np.stack([(world(pose + h * e) - world(pose - h * e)) / (2 * h) for e in np.eye(6)], axis=2)
     np.testing.assert_allclose(d_pose, num, atol=1e-6)
     # The photometric cost's fused chain: image gradients pulled back onto the pose.
-    from usdjaw.capture.geometry import project_object
+    from usdjaw.capture.geometry import project_with_pose_jacobian
 
-    view = project_object(pose, pts, cam)
-    np.testing.assert_allclose(view.uv, project_points(world(pose), cam), atol=1e-9)
+    view = project_with_pose_jacobian(pose, pts, cam)
+    np.testing.assert_allclose(view.uv, project_with_point_jacobian(world(pose), cam), atol=1e-9)
     grad = np.random.default_rng(5).normal(size=(7, 2))
-    num = np.stack([np.einsum("nc,nc->n", grad, project_points(world(pose + h * e), cam)
-                              - project_points(world(pose - h * e), cam)) / (2 * h) for e in np.eye(6)], axis=1)
+    num = np.stack([np.einsum("nc,nc->n", grad, project_with_point_jacobian(world(pose + h * e), cam)
+                              - project_with_point_jacobian(world(pose - h * e), cam)) / (2 * h) for e in np.eye(6)], axis=1)
     np.testing.assert_allclose(view.pull(grad), num, rtol=1e-5, atol=1e-5)
     # The same over several cameras at once (the tracker's one block per cube).
     from usdjaw.capture.geometry import ViewPoints
@@ -347,11 +347,11 @@ def test_analytic_jacobians_match_finite_differences():
     cam2[:6] = [-0.2, 0.4, 0.1, -8.0, 4.0, 350.0]
     cam2[10:15] = [0.05, -0.02, -0.001, 0.003, 0.0]
     views = ViewPoints(np.stack([cam, cam2]), np.array([0, 0, 0, 1, 1, 1, 1]))
-    both = project_object(pose, pts, views)
-    split = np.r_[project_points(world(pose)[:3], cam), project_points(world(pose)[3:], cam2)]
+    both = project_with_pose_jacobian(pose, pts, views)
+    split = np.r_[project_with_point_jacobian(world(pose)[:3], cam), project_with_point_jacobian(world(pose)[3:], cam2)]
     np.testing.assert_allclose(both.uv, split, atol=1e-9)
     np.testing.assert_allclose(views.project(world(pose)), split, atol=1e-9)
-    num = np.stack([(project_object(pose + h * e, pts, views).uv - project_object(pose - h * e, pts, views).uv)
+    num = np.stack([(project_with_pose_jacobian(pose + h * e, pts, views).uv - project_with_pose_jacobian(pose - h * e, pts, views).uv)
                     / (2 * h) for e in np.eye(6)], axis=2)
     np.testing.assert_allclose(both.jacobian(), num, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="grouped by camera"):

@@ -28,7 +28,7 @@ from usdjaw.capture.geometry import (
     matrix_from_block,
     object_point_jacobian,
     pose_block,
-    project,
+    project_with_camera_jacobian,
     robustify,
 )
 from usdjaw.capture.images import read_grey, scan_images
@@ -103,10 +103,10 @@ class _BoardCost(pyceres.CostFunction):
         want = jacobians is not None
         world, d_pose = object_point_jacobian(pose, self.local)
         if not want:
-            e = project(world, cam) - self.observed
+            e = project_with_camera_jacobian(world, cam) - self.observed
             residuals[:] = robustify(e, None, self.k)[0].ravel()
             return True
-        uv, d_cam, d_pts = project(world, cam, jacobian=True)
+        uv, d_cam, d_pts = project_with_camera_jacobian(world, cam, jacobian=True)
         J = np.concatenate([d_cam, d_pts @ d_pose], axis=2)
         e, J = robustify(uv - self.observed, J, self.k)
         residuals[:] = e.ravel()
@@ -268,7 +268,7 @@ def calibrate(
         for c, v in masks:
             ids, pts = detections[c][v]
             world = chess[ids] @ matrix_from_block(board_blocks[v])[:3, :3].T + board_blocks[v][3:]
-            out[(c, v)] = np.linalg.norm(project(world, cam_blocks[c]) - pts, axis=1)
+            out[(c, v)] = np.linalg.norm(project_with_camera_jacobian(world, cam_blocks[c]) - pts, axis=1)
         return out
 
     adjust()

@@ -10,6 +10,8 @@ The price is that a Ceres loss function would act on the whole block; the
 robust loss is therefore applied per point inside the block
 (:func:`robustify`), with its exact Jacobian.
 
+:func:`average_poses` is :func:`usdjaw.solve.bones.average_poses`, re-exported.
+
 Jacobians come from ``cv2.projectPoints`` (camera pose, intrinsics,
 distortion) and ``cv2.Rodrigues`` (object rotation).
 """
@@ -18,7 +20,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from usdjaw.solve.bones import average_poses
 
 __all__ = [
     "CAMERA_BLOCK",
@@ -26,9 +29,9 @@ __all__ = [
     "camera_from_block",
     "pose_block",
     "matrix_from_block",
-    "project",
-    "project_points",
-    "project_object",
+    "project_with_camera_jacobian",
+    "project_with_point_jacobian",
+    "project_with_pose_jacobian",
     "ObjectProjection",
     "ViewPoints",
     "object_point_jacobian",
@@ -70,8 +73,8 @@ def matrix_from_block(block: np.ndarray) -> np.ndarray:
     return T
 
 
-def project(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
-    """Project world points through a camera block.
+def project_with_camera_jacobian(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
+    """Project world points through a camera block, with the derivatives by the camera and by the points.
 
     Parameters
     ----------
@@ -100,7 +103,7 @@ def project(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
     return uv, d_cam, d_points
 
 
-def project_points(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
+def project_with_point_jacobian(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
     """Project world points through a fixed camera, with the derivative by the points only.
 
     The same model as ``cv2.projectPoints`` (pinhole, k1, k2, p1, p2, k3),
@@ -137,7 +140,7 @@ def project_points(points: np.ndarray, cam: np.ndarray, jacobian: bool = False):
 
 
 def _distort(x: np.ndarray, y: np.ndarray, intrinsics, jacobian: bool):
-    """Pixels (N, 2) of normalised image points (pinhole, k1, k2, p1, p2, k3), and ``d (u, v) / d (x, y)``.
+    """Pixels (N, 2) of normalized image points (pinhole, k1, k2, p1, p2, k3), and ``d (u, v) / d (x, y)``.
 
     ``intrinsics`` are ``fx, fy, cx, cy, k1, k2, p1, p2, k3``, each a scalar
     or one value per point. The derivative comes as its four entries
@@ -253,7 +256,7 @@ class ObjectProjection:
         return self._pull(np.stack([self._duu, self._dvu], 1), np.stack([self._duv, self._dvv], 1))
 
     def _pull(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
-        """(N, m, 6) for m gradients per point by the normalised image point, ``gx``, ``gy`` (N, m)."""
+        """(N, m, 6) for m gradients per point by the normalized image point, ``gx``, ``gy`` (N, m)."""
         iz, x, y = self._iz[:, None], self._x[:, None], self._y[:, None]
         # The gradient by the camera-frame point, and (R_cam rot l) x it: both taken back to the world
         # by R_cam (cross products commute with rotations).
@@ -270,9 +273,9 @@ class ObjectProjection:
         return out
 
 
-def project_object(pose: np.ndarray, local: np.ndarray, cam: np.ndarray | ViewPoints,
-                   derivatives: bool = True) -> ObjectProjection:
-    """:class:`ObjectProjection` of points ``local`` (N, 3) of an object at ``pose`` through ``cam``.
+def project_with_pose_jacobian(pose: np.ndarray, local: np.ndarray, cam: np.ndarray | ViewPoints,
+                               derivatives: bool = True) -> ObjectProjection:
+    """:class:`ObjectProjection` (image points and their derivative by the object's pose) of points ``local`` (N, 3) of an object at ``pose`` through ``cam``.
 
     ``cam`` is one camera block (15,) or a :class:`ViewPoints` naming each point's camera;
     ``derivatives=False`` when only the image points are wanted.
@@ -341,23 +344,6 @@ def robustify(e: np.ndarray, J: np.ndarray | None, k: float) -> tuple[np.ndarray
     Jr = J.copy()
     Jr[out] = Jo * w[:, None, None] + eo[:, :, None] * (dw_ds[:, None] * grad_s)[:, None, :]
     return er, Jr
-
-
-def average_poses(poses: np.ndarray) -> np.ndarray:
-    """Mean of rigid transforms: chordal mean rotation (scipy) and mean translation.
-
-    Parameters
-    ----------
-    poses : ndarray, shape (M, 4, 4)
-
-    Returns
-    -------
-    mean : ndarray, shape (4, 4)
-    """
-    out = np.eye(4)
-    out[:3, :3] = Rotation.from_matrix(poses[:, :3, :3]).mean().as_matrix()
-    out[:3, 3] = poses[:, :3, 3].mean(0)
-    return out
 
 
 def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

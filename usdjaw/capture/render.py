@@ -1,5 +1,8 @@
 """Synthetic multi-camera renderer: marker cubes and ChArUco boards, with ground truth.
 
+The faces it paints (tag textures, ink and paper levels, boards) are
+:mod:`usdjaw.capture.markers`', re-exported here for existing imports.
+
 Every visible planar face (a cube face with its real ArUco bitmap and white
 border, or a calibration board) is drawn by inverse-warping its texture with
 the face-to-image homography (``cv2.warpPerspective``) into a supersampled
@@ -31,8 +34,10 @@ from usdjaw.capture.rig_layout import (
     save_cameras,
     save_cubes,
 )
+from usdjaw.capture.markers import BLACK, TEXTURE_PPM, WHITE, BoardSpec, face_texture, load_board, save_board
 from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import atomic_outputs, check_outputs
+from usdjaw.progress import Progress, as_progress
 
 __all__ = [
     "CALIBRATION_FILES",
@@ -53,12 +58,6 @@ __all__ = [
     "sequence_files",
 ]
 
-#: Texture resolutions (pixels per mm) kept per face; the renderer uses the
-#: coarsest one still finer than the supersampled image, so minification
-#: never aliases.
-TEXTURE_PPM = (48.0, 24.0, 12.0, 6.0)
-#: Intensities of black ink and white paper under full light, 8-bit.
-BLACK, WHITE = 25.0, 225.0
 #: What :func:`render_sequence` writes besides the images, by role.
 SEQUENCE_FILES = {"cameras": "cameras.json", "cubes": "cubes.json", "truth": "truth.npz"}
 #: What :func:`render_calibration` writes besides the images, by role.
@@ -82,104 +81,6 @@ def calibration_files(out_dir: os.PathLike | str, cameras: list[Camera], views: 
     out = Path(out_dir)
     images = [image_path(out / "calib", c.name, v) for v in range(views) for c in cameras]
     return [out / name for name in CALIBRATION_FILES.values()] + images
-
-
-def face_texture(layout: CubeLayout, tag_id: int, ppm: float) -> np.ndarray:
-    """A cube face: the ArUco tag (``cv2.aruco.generateImageMarker``) centred in white.
-
-    Parameters
-    ----------
-    layout : CubeLayout
-    tag_id : int
-    ppm : float
-        Texture pixels per mm.
-
-    Returns
-    -------
-    texture : ndarray, shape (N, N), float32 in [0, 1]
-        Pixel ``(x, y)`` covers face coordinates ``[x, x+1] / ppm`` from the
-        face's top-left corner (``u`` right, ``v`` down).
-    """
-    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.dictionary))
-    n = int(round(layout.cube_size_mm * ppm))
-    side = int(round(layout.tag_size_mm * ppm))
-    if (n - side) % 2:
-        raise CaptureError(f"face texture at {ppm} px/mm: tag and face sizes must differ by an even pixel count")
-    tag = dictionary.generateImageMarker(int(tag_id), side, borderBits=1)
-    tex = np.ones((n, n), np.float32)
-    o = (n - side) // 2
-    tex[o : o + side, o : o + side] = tag.astype(np.float32) / 255.0
-    return tex
-
-
-@dataclass
-class BoardSpec:
-    """A ChArUco calibration board.
-
-    Attributes
-    ----------
-    dictionary : str
-    squares_x, squares_y : int
-    square_mm, marker_mm : float
-    """
-
-    dictionary: str = "DICT_4X4_50"
-    squares_x: int = 7
-    squares_y: int = 5
-    square_mm: float = 8.0
-    marker_mm: float = 6.0
-
-    def board(self) -> cv2.aruco.CharucoBoard:
-        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
-        return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_mm, self.marker_mm, d)
-
-    @property
-    def size_mm(self) -> tuple[float, float]:
-        return self.squares_x * self.square_mm, self.squares_y * self.square_mm
-
-    def to_json(self) -> dict:
-        return {
-            "dictionary": self.dictionary,
-            "squares_x": self.squares_x,
-            "squares_y": self.squares_y,
-            "square_mm": self.square_mm,
-            "marker_mm": self.marker_mm,
-        }
-
-
-def save_board(path: os.PathLike | str, spec: BoardSpec, force: bool = False) -> Path:
-    """Write a board JSON ``{dictionary, squares_x, squares_y, square_mm, marker_mm}``."""
-    with atomic_outputs([path], force=force) as (tmp,):
-        tmp.write_text(json.dumps(spec.to_json(), indent=2) + "\n", encoding="utf-8")
-    return Path(path)
-
-
-def load_board(path: os.PathLike | str) -> BoardSpec:
-    """Read a board JSON written by :func:`save_board`.
-
-    Raises
-    ------
-    CaptureError
-    """
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        spec = BoardSpec(
-            str(doc["dictionary"]),
-            int(doc["squares_x"]),
-            int(doc["squares_y"]),
-            float(doc["square_mm"]),
-            float(doc["marker_mm"]),
-        )
-    except FileNotFoundError:
-        raise CaptureError(f"{path}: board file not found; check the path") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CaptureError(
-            f"{path}: malformed board JSON ({exc}); need dictionary, squares_x, squares_y, square_mm, marker_mm"
-        ) from None
-    if not hasattr(cv2.aruco, spec.dictionary) or not 0 < spec.marker_mm < spec.square_mm:
-        raise CaptureError(f"{path}: unknown dictionary or marker_mm not below square_mm")
-    return spec
 
 
 @dataclass
@@ -286,16 +187,16 @@ class Renderer:
         """The supersampled, noise-free float image of ``planes`` over the background."""
         cam = self.cameras[ci]
         ss = self.ss
-        # Supersampled pixel centre j sits at output coordinate (j + 0.5) / ss - 0.5.
+        # Supersampled pixel center j sits at output coordinate (j + 0.5) / ss - 0.5.
         Kss = np.diag([ss, ss, 1.0]) @ cam.K
         Kss[:2, 2] += 0.5 * (ss - 1)
         img = self._background(ci).copy()
         h, w = img.shape
-        centre = cam.centre
+        center = cam.center
         items = []
         for pl in planes:
             mid = pl.corners.mean(0)
-            if pl.normal @ (centre - mid) <= 0.0:
+            if pl.normal @ (center - mid) <= 0.0:
                 continue  # back face
             xc = pl.corners @ cam.R.T + cam.t
             if np.any(xc[:, 2] <= 1.0):
@@ -324,11 +225,11 @@ class Renderer:
             light = 1.0
             if pl.shade:
                 # Lambertian-ish falloff towards grazing views (light near the cameras).
-                view = centre - pl.corners.mean(0)
+                view = center - pl.corners.mean(0)
                 light = 0.6 + 0.4 * float(pl.normal @ view / np.linalg.norm(view))
-            colour = light * (BLACK + (WHITE - BLACK) * patch)
+            color = light * (BLACK + (WHITE - BLACK) * patch)
             roi = img[y0:y1, x0:x1]
-            roi += mask * (colour - roi)
+            roi += mask * (color - roi)
         return img
 
     def _finish(self, ci: int, img: np.ndarray, frame: int) -> np.ndarray:
@@ -441,7 +342,7 @@ def calibration_board_poses(
     poses : ndarray, shape (views, 4, 4)
         Board-to-world.
     """
-    dirs = np.array([c.centre - target for c in cameras])
+    dirs = np.array([c.center - target for c in cameras])
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     # Neighbours by angle: pairing each camera with its nearest others links the rig.
     order = np.argsort(-(dirs @ dirs.T), axis=1)
@@ -463,8 +364,8 @@ def calibration_board_poses(
         pose = np.eye(4)
         pose[:3, :3] = R
         # Spread over the field of view too: the principal point needs corners near the image edges.
-        centre = target + rng.uniform(-30.0, 30.0, 3) + rng.uniform(-30, 30) * dirs[a]
-        pose[:3, 3] = centre - R @ np.array([bw / 2, bh / 2, 0.0])
+        center = target + rng.uniform(-30.0, 30.0, 3) + rng.uniform(-30, 30) * dirs[a]
+        pose[:3, 3] = center - R @ np.array([bw / 2, bh / 2, 0.0])
         poses.append(pose)
     return np.array(poses)
 
@@ -491,7 +392,7 @@ def render_sequence(
     jaw: np.ndarray,
     *,
     force: bool = False,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> dict[str, Path]:
     """Render a jaw sequence and write cameras, cubes, images and ground truth (DESIGN §8).
 
@@ -506,6 +407,10 @@ def render_sequence(
         World skull poses S_t.
     jaw : ndarray, shape (F, 4, 4)
         Jaw poses relative to the skull J_t; the world jaw is ``S_t J_t``.
+    force : bool
+        Overwrite existing outputs.
+    progress : Progress, optional
+        Told of every frame rendered (task ``render``).
 
     Returns
     -------
@@ -517,8 +422,6 @@ def render_sequence(
     ``skull`` = world skull poses, ``times``; plus ``cube_poses`` (F, C, 4, 4)
     world cube poses and ``cube_names``.
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
     layout = renderer.layout
     skull, jaw = np.asarray(skull, float), np.asarray(jaw, float)
@@ -531,8 +434,10 @@ def render_sequence(
     jaw_world = skull @ jaw
     bone = {"skull": skull, "jaw": jaw_world}
     cube_poses = np.stack([bone[c.bone] @ c.pose_in_bone for c in layout.cubes], axis=1)
-    for f in tqdm(range(len(skull)), desc="render", disable=not progress, unit="frame"):
-        _write_images(out / "images", f, renderer.render_cubes(cube_poses[f], f), force)
+    with as_progress(progress).task("render", total=len(skull), unit="frame") as task:
+        for f in range(len(skull)):
+            _write_images(out / "images", f, renderer.render_cubes(cube_poses[f], f), force)
+            task.advance()
     save_cameras(paths["cameras"], renderer.cameras, force=force)
     save_cubes(paths["cubes"], layout, force=force)
     with atomic_outputs([paths["truth"]], force=force) as (tmp,):
@@ -555,20 +460,21 @@ def render_calibration(
     poses: np.ndarray,
     *,
     force: bool = False,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> dict[str, Path]:
     """Render ChArUco board views and write ``board.json``, ``calib/<camera>/<view:06d>.png``, ``calib_truth.npz``.
 
     ``calib_truth.npz`` holds the board poses (V, 4, 4) and the true cameras
     (``cameras.json`` written beside, as the truth to compare a calibration with).
+    ``progress`` is told of every view rendered (task ``calibration views``).
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
     paths = {role: out / name for role, name in CALIBRATION_FILES.items()}
     check_outputs(calibration_files(out, renderer.cameras, len(poses)), force)
-    for v, pose in enumerate(tqdm(poses, desc="calibration views", disable=not progress, unit="view")):
-        _write_images(out / "calib", v, renderer.render_board(spec, pose, v), force)
+    with as_progress(progress).task("calibration views", total=len(poses), unit="view") as task:
+        for v, pose in enumerate(poses):
+            _write_images(out / "calib", v, renderer.render_board(spec, pose, v), force)
+            task.advance()
     save_board(paths["board"], spec, force=force)
     save_cameras(paths["cameras_truth"], renderer.cameras, force=force)
     with atomic_outputs([paths["truth"]], force=force) as (tmp,):

@@ -78,8 +78,8 @@ class Camera:
     t: np.ndarray
 
     @property
-    def centre(self) -> np.ndarray:
-        """Camera centre in world coordinates, shape (3,), mm."""
+    def center(self) -> np.ndarray:
+        """Camera center in world coordinates, shape (3,), mm."""
         return -self.R.T @ self.t
 
     def to_json(self) -> dict:
@@ -156,7 +156,7 @@ class CubeLayout:
 
 
 def face_frame(face: str, cube_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centre and in-plane axes of a face in the cube frame.
+    """Center and in-plane axes of a face in the cube frame.
 
     The axes ``u`` (tag image right) and ``v`` (tag image down) satisfy
     ``u x v = -n``: seen from outside, looking along ``-n``, they are a
@@ -164,7 +164,7 @@ def face_frame(face: str, cube_size: float) -> tuple[np.ndarray, np.ndarray, np.
 
     Returns
     -------
-    centre, u, v : ndarray, shape (3,)
+    center, u, v : ndarray, shape (3,)
     """
     axis, sign = _NORMALS[face]
     n = np.zeros(3)
@@ -178,7 +178,7 @@ def face_frame(face: str, cube_size: float) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def face_corners(face: str, cube_size: float, size: float) -> np.ndarray:
-    """The corners of a centred square of edge ``size`` on a face, OpenCV order.
+    """The corners of a centered square of edge ``size`` on a face, OpenCV order.
 
     Returns
     -------
@@ -191,10 +191,10 @@ def face_corners(face: str, cube_size: float, size: float) -> np.ndarray:
 
 
 def look_at_camera(
-    name: str, centre: np.ndarray, target: np.ndarray, width: int, height: int, focal: float
+    name: str, center: np.ndarray, target: np.ndarray, width: int, height: int, focal: float
 ) -> Camera:
-    """A distortion-free camera at ``centre`` looking at ``target`` with image "down" along world -Y."""
-    z = np.asarray(target, float) - np.asarray(centre, float)
+    """A distortion-free camera at ``center`` looking at ``target`` with image "down" along world -Y."""
+    z = np.asarray(target, float) - np.asarray(center, float)
     z /= np.linalg.norm(z)
     x = np.cross(z, [0.0, -1.0, 0.0])
     if np.linalg.norm(x) < 1e-6:  # looking straight up or down: pick world -Z as "down"
@@ -203,7 +203,7 @@ def look_at_camera(
     y = np.cross(z, x)
     R = np.stack([x, y, z])
     K = np.array([[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
-    return Camera(name, int(width), int(height), K, np.zeros(5), R, -R @ np.asarray(centre, float))
+    return Camera(name, int(width), int(height), K, np.zeros(5), R, -R @ np.asarray(center, float))
 
 
 def mouth_point(landmarks: dict[str, np.ndarray]) -> np.ndarray:

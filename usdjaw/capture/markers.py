@@ -1,0 +1,128 @@
+"""Markers and boards as printed: cube-face tag textures, their ink and paper levels, ChArUco boards.
+
+What the synthetic renderer paints and the tracker expects to see are the
+same faces, so both read them from here (the tracker does not depend on the
+renderer). :class:`BoardSpec` and its JSON file describe the calibration
+board for the renderer and for :func:`usdjaw.capture.calibrate.calibrate`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from usdjaw.capture.rig_layout import CubeLayout
+from usdjaw.errors import CaptureError
+from usdjaw.io.atomic import atomic_outputs
+
+__all__ = ["BLACK", "TEXTURE_PPM", "WHITE", "BoardSpec", "face_texture", "load_board", "save_board"]
+
+#: Texture resolutions (pixels per mm) kept per face; the renderer uses the
+#: coarsest one still finer than the supersampled image, so minification
+#: never aliases.
+TEXTURE_PPM = (48.0, 24.0, 12.0, 6.0)
+#: Intensities of black ink and white paper under full light, 8-bit.
+BLACK, WHITE = 25.0, 225.0
+
+
+def face_texture(layout: CubeLayout, tag_id: int, ppm: float) -> np.ndarray:
+    """A cube face: the ArUco tag (``cv2.aruco.generateImageMarker``) centered in white.
+
+    Parameters
+    ----------
+    layout : CubeLayout
+    tag_id : int
+    ppm : float
+        Texture pixels per mm.
+
+    Returns
+    -------
+    texture : ndarray, shape (N, N), float32 in [0, 1]
+        Pixel ``(x, y)`` covers face coordinates ``[x, x+1] / ppm`` from the
+        face's top-left corner (``u`` right, ``v`` down).
+    """
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.dictionary))
+    n = int(round(layout.cube_size_mm * ppm))
+    side = int(round(layout.tag_size_mm * ppm))
+    if (n - side) % 2:
+        raise CaptureError(f"face texture at {ppm} px/mm: tag and face sizes must differ by an even pixel count")
+    tag = dictionary.generateImageMarker(int(tag_id), side, borderBits=1)
+    tex = np.ones((n, n), np.float32)
+    o = (n - side) // 2
+    tex[o : o + side, o : o + side] = tag.astype(np.float32) / 255.0
+    return tex
+
+
+@dataclass
+class BoardSpec:
+    """A ChArUco calibration board.
+
+    Attributes
+    ----------
+    dictionary : str
+    squares_x, squares_y : int
+    square_mm, marker_mm : float
+    """
+
+    dictionary: str = "DICT_4X4_50"
+    squares_x: int = 7
+    squares_y: int = 5
+    square_mm: float = 8.0
+    marker_mm: float = 6.0
+
+    def board(self) -> cv2.aruco.CharucoBoard:
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_mm, self.marker_mm, d)
+
+    @property
+    def size_mm(self) -> tuple[float, float]:
+        return self.squares_x * self.square_mm, self.squares_y * self.square_mm
+
+    def to_json(self) -> dict:
+        return {
+            "dictionary": self.dictionary,
+            "squares_x": self.squares_x,
+            "squares_y": self.squares_y,
+            "square_mm": self.square_mm,
+            "marker_mm": self.marker_mm,
+        }
+
+
+def save_board(path: os.PathLike | str, spec: BoardSpec, force: bool = False) -> Path:
+    """Write a board JSON ``{dictionary, squares_x, squares_y, square_mm, marker_mm}``."""
+    with atomic_outputs([path], force=force) as (tmp,):
+        tmp.write_text(json.dumps(spec.to_json(), indent=2) + "\n", encoding="utf-8")
+    return Path(path)
+
+
+def load_board(path: os.PathLike | str) -> BoardSpec:
+    """Read a board JSON written by :func:`save_board`.
+
+    Raises
+    ------
+    CaptureError
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        spec = BoardSpec(
+            str(doc["dictionary"]),
+            int(doc["squares_x"]),
+            int(doc["squares_y"]),
+            float(doc["square_mm"]),
+            float(doc["marker_mm"]),
+        )
+    except FileNotFoundError:
+        raise CaptureError(f"{path}: board file not found; check the path") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CaptureError(
+            f"{path}: malformed board JSON ({exc}); need dictionary, squares_x, squares_y, square_mm, marker_mm"
+        ) from None
+    if not hasattr(cv2.aruco, spec.dictionary) or not 0 < spec.marker_mm < spec.square_mm:
+        raise CaptureError(f"{path}: unknown dictionary or marker_mm not below square_mm")
+    return spec
