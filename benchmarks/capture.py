@@ -40,8 +40,8 @@ import numpy as np
 def main() -> None:
     from usdjaw.capture.geometry import pose_difference
     from usdjaw.capture.images import read_grey, scan_images
+    from usdjaw.capture.markers import BoardSpec
     from usdjaw.capture.render import (
-        BoardSpec,
         board_target,
         calibration_board_poses,
         default_session,
@@ -168,7 +168,7 @@ def main() -> None:
             print(f"\ncalibration from {args.views} views in {time.perf_counter() - t:.1f} s "
                   f"({cal.rejected} corners rejected); errors after rigid alignment of the centres:")
             for name, e in compare_cameras(cal.cameras, renderer.cameras).items():
-                print(f"  {name:<10} RMS {cal.rms[name]:.4f} px  centre {e['centre_mm']:.4f} mm  "
+                print(f"  {name:<10} RMS {cal.rms[name]:.4f} px  centre {e['center_mm']:.4f} mm  "
                       f"rotation {e['rotation_deg']:.5f} deg")
 
 

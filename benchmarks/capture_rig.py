@@ -42,6 +42,7 @@ import numpy as np
 
 def main() -> None:
     from usdjaw.capture.session import capture_corpus, compare_fitted_rigs
+    from usdjaw.cli.terminal import TerminalProgress
     from usdjaw.capture.synthetic.subject import make_subject
     from usdjaw.solve.frame import jaw_frame
     from usdjaw.solve.manifold import CENTER_COUNTS, MIN_POINTS_PER_CENTER
@@ -62,7 +63,7 @@ def main() -> None:
     vertices = np.asarray(subject.mandible.vertices, float)
     with tempfile.TemporaryDirectory() as tmp:
         captured = capture_corpus(args.out or tmp, lm, subject.corpus.poses, scale=args.scale, seed=args.seed,
-                                  calib_views=args.views, workers=args.workers, force=True, progress=True)
+                                  calib_views=args.views, workers=args.workers, force=True, progress=TerminalProgress())
     tracked = captured.tracked
     truth = subject.corpus.poses[tracked.frames]
     cam = captured.renderer.cameras[0]

@@ -27,20 +27,20 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.capture.calibrate import calibrate, compare_cameras
+from usdjaw.capture.markers import BoardSpec, load_board
 from usdjaw.capture.render import (
-    BoardSpec,
     board_target,
     calibration_board_poses,
     default_session,
     head_motion,
-    load_board,
     render_calibration,
     render_sequence,
 )
 from usdjaw.capture.rig_layout import load_cubes, save_cameras
 from usdjaw.capture.synthetic.subject import make_subject
-from usdjaw.capture.track import track, write_track_outputs
+from usdjaw.capture.track import track
 from usdjaw.io.corpus import load_corpus
+from usdjaw.io.tracking_files import write_track_outputs
 from usdjaw.solve.evaluation import fit_and_evaluate
 from usdjaw.solve.frame import jaw_frame
 from usdjaw.solve.traditional import min_frames
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"calibration ({cal.rejected} outlier corners rejected) -> {cameras_path}")
     for c in cal.cameras:
         print(f"  {c.name:<10} RMS {cal.rms[c.name]:.4f} px  {cal.corners[c.name]:5d} corners  "
-              f"centre {errors[c.name]['centre_mm']:.4f} mm  rotation {errors[c.name]['rotation_deg']:.5f} deg")
+              f"centre {errors[c.name]['center_mm']:.4f} mm  rotation {errors[c.name]['rotation_deg']:.5f} deg")
     print(f"calibration RMS max: {max(cal.rms.values()):.4f} px")
 
     # 3. Marker-cube tracking with the calibrated cameras into a corpus.

@@ -9,7 +9,8 @@ import pytest
 
 import capture_fixtures as cf
 from usdjaw.capture.calibrate import calibrate, compare_cameras
-from usdjaw.capture.render import BoardSpec, board_target, calibration_board_poses, render_calibration
+from usdjaw.capture.markers import BoardSpec
+from usdjaw.capture.render import board_target, calibration_board_poses, render_calibration
 from usdjaw.cli.capture import main
 from usdjaw.capture.rig_layout import load_cameras
 from usdjaw.errors import CaptureError
@@ -45,7 +46,7 @@ def test_calibration_meets_the_targets(views, result):
         assert result.corners[name] > 300, name
     errors = compare_cameras(result.cameras, r.cameras)
     for name, e in errors.items():
-        assert e["centre_mm"] <= 0.1, (name, e)
+        assert e["center_mm"] <= 0.1, (name, e)
         assert e["rotation_deg"] <= 0.02, (name, e)
     # Gauge: the world is the first camera's frame.
     first = result.cameras[0]

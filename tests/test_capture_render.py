@@ -10,7 +10,8 @@ import pytest
 
 import capture_fixtures as cf
 from usdjaw.capture.geometry import camera_block, project_with_camera_jacobian
-from usdjaw.capture.render import BoardSpec, board_target, calibration_board_poses, image_path, load_board, save_board
+from usdjaw.capture.markers import BoardSpec, load_board, save_board
+from usdjaw.capture.render import board_target, calibration_board_poses, image_path
 from usdjaw.capture.rig_layout import face_corners, load_cameras, load_cubes, save_cameras, save_cubes
 from usdjaw.errors import CaptureError, OutputExistsError
 from usdjaw.io.corpus import load_corpus

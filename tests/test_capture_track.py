@@ -182,14 +182,37 @@ def test_ctrl_c_stops_the_workers_and_writes_nothing(moving, tmp_path):
     out = tmp_path / "corpus.npz"
     cmd = [sys.executable, "-m", "usdjaw.cli.main", "capture", "track", str(images), "--cameras", str(paths["cameras"]),
            "--cubes", str(paths["cubes"]), "--neutral", "0", "-o", str(out), "--workers", "2"]
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # The CLI draws its bars only on a terminal (usdjaw.cli.terminal): stderr is a pseudo-terminal here.
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # a width for the bar
+    proc = subprocess.Popen(cmd, stderr=slave, start_new_session=True)
+    os.close(slave)
+
+    def read(n: int = 1) -> str:
+        try:
+            return os.read(master, n).decode(errors="replace")
+        except OSError:  # EIO: the child has closed the terminal
+            return ""
+
+    def read_all() -> str:
+        out, chunk = "", read(4096)
+        while chunk:
+            out, chunk = out + chunk, read(4096)
+        return out
+
     seen = ""
     while f"| {TrackOptions().chunk_frames}/" not in seen:  # a first chunk is done: the workers are busy
-        seen += proc.stderr.read(1)
+        seen += read(1)
         assert proc.poll() is None, seen
     os.killpg(proc.pid, signal.SIGINT)
     t = time.perf_counter()
-    err = seen + proc.stderr.read()
+    err = seen + read_all()
+    os.close(master)
     assert proc.wait(timeout=60) == 130, err
     assert time.perf_counter() - t < 5.0  # the workers were stopped, not left to finish their chunks
     assert "interrupted; no output was written" in err and "Traceback" not in err and "SIGTERM" not in err
@@ -311,7 +334,12 @@ def test_roi_detection_falls_back_when_a_cube_jumps(moving):
 
 
 def test_analytic_jacobians_match_finite_differences():
-    from usdjaw.capture.geometry import object_point_jacobian, project_with_camera_jacobian, project_with_point_jacobian, robustify
+    from usdjaw.capture.geometry import (
+        object_point_jacobian,
+        project_with_camera_jacobian,
+        project_with_point_jacobian,
+        robustify,
+    )
 
     rng = np.random.default_rng(4)
     cam = np.array([0.1, -0.2, 0.3, 5.0, -3.0, 300.0, 1600, 1610, 480, 300, -0.1, 0.05, 0.001, -0.002, 0.01])
@@ -371,10 +399,10 @@ def test_analytic_jacobians_match_finite_differences():
     np.testing.assert_allclose(J, num, atol=1e-6)
 
 
-def test_expected_colours_match_a_full_anisotropic_blur():
+def test_expected_colors_match_a_full_anisotropic_blur():
     """The separable sheared blur equals a 2-D Gaussian filter of the texture (finely sampled reference)."""
-    from usdjaw.capture.render import TEXTURE_PPM, face_texture
-    from usdjaw.capture.track import _blurred_colours
+    from usdjaw.capture.markers import TEXTURE_PPM, face_texture
+    from usdjaw.capture.track.blur import blurred_colors
 
     layout = cf.renderer().layout
     tag = next(iter(layout.cubes[0].faces.values()))
@@ -398,12 +426,12 @@ def test_expected_colours_match_a_full_anisotropic_blur():
         R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
         cov = R @ np.diag([s1**2, s2**2]) @ R.T
         ppm = max(TEXTURE_PPM)  # the same texture as the reference: only the filter differs
-        err = np.abs(_blurred_colours(fine, ppm, face_mm, cov) - reference(cov))
+        err = np.abs(blurred_colors(fine, ppm, face_mm, cov) - reference(cov))
         assert err.mean() < 1e-3 and err.max() < 5e-3, (angle, err.mean(), err.max())
 
 
 def test_bilinear_reads_any_number_of_points():
-    from usdjaw.capture.track import _bilinear
+    from usdjaw.capture.track.blur import bilinear
 
     rng = np.random.default_rng(3)
     image = rng.random((40, 50)).astype(np.float32)
@@ -413,4 +441,4 @@ def test_bilinear_reads_any_number_of_points():
     expected = ((1 - fx) * (1 - fy) * image[y0, x0] + fx * (1 - fy) * image[y0, x0 + 1]
                 + (1 - fx) * fy * image[y0 + 1, x0] + fx * fy * image[y0 + 1, x0 + 1])
     # cv2.remap interpolates at 1/32 pixel: within that of the exact bilinear value.
-    np.testing.assert_allclose(_bilinear(image, pts), expected, atol=2.0 / 32)
+    np.testing.assert_allclose(bilinear(image, pts), expected, atol=2.0 / 32)

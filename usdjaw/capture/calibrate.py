@@ -32,9 +32,11 @@ from usdjaw.capture.geometry import (
     robustify,
 )
 from usdjaw.capture.images import read_grey, scan_images
-from usdjaw.capture.render import BoardSpec
+from usdjaw.capture.markers import BoardSpec
 from usdjaw.capture.rig_layout import Camera
 from usdjaw.errors import CaptureError
+from usdjaw.progress import Progress, as_progress
+from usdjaw.solve.ceres import run_solver
 from usdjaw.solve.procrustes import kabsch
 
 __all__ = ["Calibration", "detect_board", "calibrate", "compare_cameras"]
@@ -117,27 +119,28 @@ class _BoardCost(pyceres.CostFunction):
         return True
 
 
-def _detect_all(images: os.PathLike | str, spec: BoardSpec, progress: bool):
-    from tqdm import tqdm
-
+def _detect_all(images: os.PathLike | str, spec: BoardSpec, progress: Progress | None):
+    """Board corners of every image: by camera and view, the image sizes, and the images skipped."""
     index = scan_images(images)
     detector = cv2.aruco.CharucoDetector(spec.board())
     detections: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
     sizes: dict[str, tuple[int, int]] = {}
     problems: list[str] = []
     jobs = [(cam, view, path) for cam, views in index.items() for view, path in views.items()]
-    for cam, view, path in tqdm(jobs, desc="detect boards", disable=not progress, unit="image"):
-        img, problem = read_grey(path)
-        if img is None:
-            problems.append(f"camera {cam}, view {view}: {problem}; skipped")
-            continue
-        size = (img.shape[1], img.shape[0])
-        if sizes.setdefault(cam, size) != size:
-            problems.append(f"camera {cam}, view {view}: image size {size} differs from {sizes[cam]}; skipped")
-            continue
-        ids, pts = detect_board(detector, img)
-        if len(ids) >= MIN_CORNERS:
-            detections.setdefault(cam, {})[view] = (ids, pts)
+    with as_progress(progress).task("detect boards", total=len(jobs), unit="image") as task:
+        for cam, view, path in jobs:
+            task.advance()
+            img, problem = read_grey(path)
+            if img is None:
+                problems.append(f"camera {cam}, view {view}: {problem}; skipped")
+                continue
+            size = (img.shape[1], img.shape[0])
+            if sizes.setdefault(cam, size) != size:
+                problems.append(f"camera {cam}, view {view}: image size {size} differs from {sizes[cam]}; skipped")
+                continue
+            ids, pts = detect_board(detector, img)
+            if len(ids) >= MIN_CORNERS:
+                detections.setdefault(cam, {})[view] = (ids, pts)
     for cam in index:
         detections.setdefault(cam, {})
     return detections, sizes, problems
@@ -176,7 +179,7 @@ def calibrate(
     *,
     huber_px: float = 1.0,
     reject_sigma: float = 5.0,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> Calibration:
     """Calibrate every camera of an image folder of ChArUco views.
 
@@ -191,8 +194,10 @@ def calibrate(
     reject_sigma : float
         After the first adjustment, corners farther than this many robust
         standard deviations (and at least 0.5 px) are dropped before the second.
-    progress : bool
-        Show a progress bar over the images.
+    progress : Progress, optional
+        Told of every image searched for the board (task ``detect boards``)
+        and of every iteration of the bundle adjustments (``bundle
+        adjustment``); a cancel stops the calibration as a Ctrl-C does.
 
     Returns
     -------
@@ -202,6 +207,10 @@ def calibrate(
     ------
     CaptureError
         A camera with too few usable views, or views that do not connect all cameras.
+    FitError
+        When Ceres finds no usable solution.
+    KeyboardInterrupt
+        After a Ctrl-C or a cancel, once the solver has stopped.
     """
     detections, sizes, problems = _detect_all(images, spec, progress)
     names = sorted(detections)
@@ -242,7 +251,7 @@ def calibrate(
     board_blocks = {v: pose_block(T) for v, T in board_world.items()}
     masks = {(c, v): np.ones(len(detections[c][v][0]), bool) for c in names for v in detections[c]}
 
-    def adjust() -> None:
+    def adjust(what: str) -> None:
         problem = pyceres.Problem()
         for (c, v), keep in masks.items():
             ids, pts = detections[c][v]
@@ -260,8 +269,7 @@ def calibrate(
         options.function_tolerance = 1e-14
         options.parameter_tolerance = 1e-14
         options.gradient_tolerance = 1e-16
-        summary = pyceres.SolverSummary()
-        pyceres.solve(options, problem, summary)
+        run_solver(problem, options, what, progress)
 
     def errors() -> dict[tuple[str, int], np.ndarray]:
         out = {}
@@ -271,7 +279,7 @@ def calibrate(
             out[(c, v)] = np.linalg.norm(project_with_camera_jacobian(world, cam_blocks[c]) - pts, axis=1)
         return out
 
-    adjust()
+    adjust("bundle adjustment")
     err = errors()
     inlier = np.concatenate([e[masks[k]] for k, e in err.items()])
     sigma = 1.4826 * np.median(inlier)
@@ -281,7 +289,7 @@ def calibrate(
         masks[k] = e <= threshold
         rejected += int((~masks[k]).sum())
     if rejected:
-        adjust()
+        adjust("bundle adjustment without outliers")
         err = errors()
 
     cameras, rms, corners = [], {}, {}
@@ -296,26 +304,26 @@ def calibrate(
 
 
 def compare_cameras(estimated: list[Camera], truth: list[Camera]) -> dict[str, dict[str, float]]:
-    """Camera centre and orientation errors after a rigid (Kabsch) alignment of the centres.
+    """Camera center and orientation errors after a rigid (Kabsch) alignment of the centers.
 
     The calibration's world frame (its first camera) is arbitrary, so the
     estimated rig is moved rigidly onto the true one (no scale: the board fixes it).
 
     Returns
     -------
-    errors : dict of camera name -> {"centre_mm", "rotation_deg", "focal_px", "principal_px"}
+    errors : dict of camera name -> {"center_mm", "rotation_deg", "focal_px", "principal_px"}
     """
     by_name = {c.name: c for c in truth}
     est = [c for c in estimated if c.name in by_name]
     tru = [by_name[c.name] for c in est]
-    A = kabsch(np.array([c.centre for c in est]), np.array([c.centre for c in tru]))
+    A = kabsch(np.array([c.center for c in est]), np.array([c.center for c in tru]))
     out = {}
     for e, t in zip(est, tru):
         R = e.R @ A[:3, :3].T  # the camera's rotation from the true world frame
-        centre = A[:3, :3] @ e.centre + A[:3, 3]
+        center = A[:3, :3] @ e.center + A[:3, 3]
         cos = np.clip((np.trace(R.T @ t.R) - 1.0) / 2.0, -1.0, 1.0)
         out[e.name] = {
-            "centre_mm": float(np.linalg.norm(centre - t.centre)),
+            "center_mm": float(np.linalg.norm(center - t.center)),
             "rotation_deg": float(np.degrees(np.arccos(cos))),
             "focal_px": float(np.abs(np.diag(e.K)[:2] - np.diag(t.K)[:2]).max()),
             "principal_px": float(np.abs(e.K[:2, 2] - t.K[:2, 2]).max()),

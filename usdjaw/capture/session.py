@@ -17,15 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.capture.calibrate import Calibration, calibrate
+from usdjaw.capture.markers import BoardSpec, load_board
 from usdjaw.capture.render import (
-    BoardSpec,
     Renderer,
     board_target,
     calibration_board_poses,
     calibration_files,
     default_session,
     head_motion,
-    load_board,
     render_calibration,
     render_sequence,
     sequence_files,
@@ -34,6 +33,7 @@ from usdjaw.capture.rig_layout import Camera, default_rig, save_cameras
 from usdjaw.capture.track import TrackResult, track, write_track_outputs
 from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import check_outputs
+from usdjaw.progress import Progress
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.empirical_fit import fit_empirical_rig
 from usdjaw.solve.evaluation import held_out_errors
@@ -69,7 +69,7 @@ def render_session(
     calib_views: int = 0,
     static: bool = False,
     force: bool = False,
-    progress: bool = False,
+    progress: Progress | bool | None = None,
 ) -> tuple[Renderer, dict[str, Path]]:
     """Film jaw poses through the paper's 8-camera rig under a slow head sway, and ChArUco board views.
 
@@ -92,7 +92,11 @@ def render_session(
     static : bool
         Hold the head still (jitter studies).
     force : bool
-    progress : bool
+        Overwrite existing outputs.
+    progress : Progress, optional
+        Told of the frames and board views rendered. A bool (the former
+        "draw bars" switch) means no listener: the library draws no bars,
+        the caller passes one (e.g. ``usdjaw.cli.terminal.TerminalProgress``).
 
     Returns
     -------
@@ -102,6 +106,7 @@ def render_session(
         ``cameras``, ``cubes``, ``images``, ``truth``; with board views also
         ``board``, ``calib_images``, ``calib_truth``, ``cameras_truth``.
     """
+    progress = _listener(progress)
     renderer = default_session(landmarks, scale=scale, seed=seed)
     rng = np.random.default_rng([seed, 7])
     skull = head_motion(len(jaw), rng, static=static)
@@ -113,6 +118,11 @@ def render_session(
         paths.update(board=views["board"], calib_images=views["images"], calib_truth=views["truth"],
                      cameras_truth=views["cameras_truth"])
     return renderer, paths
+
+
+def _listener(progress: Progress | bool | None) -> Progress | None:
+    """``progress``, or None for a bool: ``progress=True`` asked for bars the library no longer draws."""
+    return None if isinstance(progress, bool) else progress
 
 
 @dataclass
@@ -160,7 +170,7 @@ def capture_corpus(
     calib_views: int = 0,
     workers: int = 1,
     force: bool = False,
-    progress: bool = False,
+    progress: Progress | bool | None = None,
 ) -> CapturedCorpus:
     """Render a session, calibrate the cameras from its board views, and track it into a corpus.
 
@@ -179,8 +189,9 @@ def capture_corpus(
     force : bool
         Overwrite existing outputs; without it every output is checked
         before anything is rendered.
-    progress : bool
-        Progress bars (render, calibration, tracking).
+    progress : Progress, optional
+        Told of rendering, calibration and tracking; a bool means no
+        listener, as in :func:`render_session`.
 
     Returns
     -------
@@ -192,6 +203,7 @@ def capture_corpus(
         No frame with both bones tracked, a calibration that does not
         connect all cameras, or a cube unseen at the neutral frame 0.
     """
+    progress = _listener(progress)
     out = Path(out_dir)
     if len(jaw) < 1 or workers < 1 or calib_views < 0:
         raise CaptureError(f"{out}: need at least one frame, workers >= 1 and calib_views >= 0 "

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.cli.common import run_command
+from usdjaw.cli.terminal import terminal_progress
 from usdjaw.errors import CaptureError
 
 __all__ = ["build_parser", "main"]
@@ -91,7 +92,7 @@ def _render(args: argparse.Namespace) -> int:
     jaw[0] = np.eye(4)  # the neutral frame the tracker measures the cube offsets at
     renderer, paths = render_session(args.out, subject.landmarks, jaw, scale=args.scale, seed=args.seed,
                                      calib_views=args.calib_views, static=args.static, force=args.force,
-                                     progress=not args.quiet)
+                                     progress=terminal_progress(args.quiet))
     if not args.quiet:
         print(f"{args.frames} frames x {len(renderer.cameras)} cameras -> {args.out}")
         for role, path in paths.items():
@@ -101,14 +102,14 @@ def _render(args: argparse.Namespace) -> int:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from usdjaw.capture.calibrate import calibrate, compare_cameras
-    from usdjaw.capture.render import load_board
+    from usdjaw.capture.markers import load_board
     from usdjaw.capture.rig_layout import load_cameras, save_cameras
     from usdjaw.io.atomic import check_outputs
 
     check_outputs([args.output], args.force)
     spec = load_board(args.board)
     truth = load_cameras(args.truth) if args.truth else None
-    result = calibrate(args.images, spec, progress=not args.quiet)
+    result = calibrate(args.images, spec, progress=terminal_progress(args.quiet))
     save_cameras(args.output, result.cameras, force=args.force)
     for problem in result.problems:
         print(f"warning: {problem}")
@@ -117,7 +118,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     for cam in result.cameras:
         line = f"{cam.name:<12} {result.rms[cam.name]:8.4f} {result.corners[cam.name]:8d}"
         if cam.name in errors:
-            line += f"  {errors[cam.name]['centre_mm']:9.4f}  {errors[cam.name]['rotation_deg']:12.5f}"
+            line += f"  {errors[cam.name]['center_mm']:9.4f}  {errors[cam.name]['rotation_deg']:12.5f}"
         print(line)
     if truth:
         print("(errors after a rigid Kabsch alignment of the camera centres onto the truth)")
@@ -129,8 +130,9 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 def _track(args: argparse.Namespace) -> int:
     from usdjaw.capture.rig_layout import load_cameras, load_cubes
-    from usdjaw.capture.track import TrackOptions, track, write_track_outputs
+    from usdjaw.capture.track import TrackOptions, track
     from usdjaw.io.atomic import check_outputs
+    from usdjaw.io.tracking_files import write_track_outputs
 
     log = args.log or args.output.with_name(f"{args.output.stem}_quality.csv")
     check_outputs([args.output, log], args.force)
@@ -140,7 +142,7 @@ def _track(args: argparse.Namespace) -> int:
     layout = load_cubes(args.cubes)
     options = TrackOptions(photometric=not args.no_photometric)
     result = track(args.images, cameras, layout, args.neutral, options=options, workers=args.workers,
-                   progress=not args.quiet)
+                   progress=terminal_progress(args.quiet))
     write_track_outputs(result, layout, args.output, log, force=args.force)
     problems = result.notes + sorted({p for r in result.results for p in r.problems})
     for p in problems:
