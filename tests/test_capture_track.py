@@ -442,3 +442,13 @@ def test_bilinear_reads_any_number_of_points():
                 + (1 - fx) * fy * image[y0 + 1, x0] + fx * fy * image[y0 + 1, x0 + 1])
     # cv2.remap interpolates at 1/32 pixel: within that of the exact bilinear value.
     np.testing.assert_allclose(bilinear(image, pts), expected, atol=2.0 / 32)
+
+
+def test_chunks_run_on_any_executor(moving, tracked):
+    """``executor.submit(run_chunk, context, frames)`` is the whole contract: threads give the same poses."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    paths, cams, layout, _ = moving
+    with ThreadPoolExecutor(2) as executor:
+        res = track(paths["images"], cams, layout, 0, executor=executor)
+    np.testing.assert_array_equal(res.jaw, tracked.jaw)

@@ -28,7 +28,7 @@ class TrackOptions:
         at least this much (cosine of the viewing angle).
     psf_px : float
         Standard deviation of the optics' point spread (defocus, pixel area),
-        output pixels; the expected tag colours are blurred by it.
+        output pixels; the expected tag colors are blurred by it.
     max_rms_px : float
         A corner pose whose reprojection RMS exceeds this is not trusted: the
         cube counts as unseen in that frame.

@@ -18,6 +18,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 import uuid
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -57,16 +58,17 @@ class TrackContext:
     key: str = field(default_factory=lambda: uuid.uuid4().hex)
 
 
-#: The worker's tracker for the context it last ran: building one (textures, sample grids, detectors)
-#: costs about as much as tracking a frame; one is kept, so a long-lived worker holds no stale takes.
-_TRACKER_CACHE: dict[str, Tracker] = {}
+#: Per thread, the tracker of the context it last ran: building one (textures, sample grids, detectors)
+#: costs about as much as tracking a frame. One per thread, since a tracker carries one chunk's state
+#: (an executor may run chunks in threads), and only the last, so a long-lived worker holds no stale take.
+_CACHE = threading.local()
 
 
 def _tracker_for(context: TrackContext) -> Tracker:
-    tracker = _TRACKER_CACHE.get(context.key)
-    if tracker is None:
-        _TRACKER_CACHE.clear()
-        tracker = _TRACKER_CACHE[context.key] = Tracker(context.cameras, context.layout, context.options)
+    key, tracker = getattr(_CACHE, "entry", (None, None))
+    if key != context.key:
+        tracker = Tracker(context.cameras, context.layout, context.options)
+        _CACHE.entry = (context.key, tracker)
     return tracker
 
 
@@ -227,7 +229,7 @@ def track(
                     results.extend(run_chunk(context, c))
                     task.advance(len(c))
             finally:
-                _TRACKER_CACHE.clear()  # the caller's process keeps no tracker
+                _CACHE.entry = (None, None)  # the caller's thread keeps no tracker
         else:
             with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
                                      initializer=init_pool_worker) as pool:
