@@ -21,6 +21,7 @@ import platform
 import signal
 import sys
 import tempfile
+import time
 import traceback
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -92,18 +93,35 @@ def write_crash_report(prog: str, argv: Sequence[str], exc: BaseException) -> Pa
 
 
 class TerminalProgress(Progress):
-    """One tqdm bar per running task, on standard error."""
+    """One tqdm bar per running task on a terminal; on a pipe or log file, a line per outermost task.
 
-    def __init__(self, *, leave: bool = False):
+    Farm logs get "usdjaw: track: 24 frame(s)" when a top-level task starts
+    and "usdjaw: track: 24 frame(s) in 3.1 s" when it ends, without the carriage
+    returns of a bar; nested tasks (solver iterations) stay silent there.
+    """
+
+    def __init__(self, *, leave: bool = False, stream=None):
         self._bars: dict[int, object] = {}
         self._leave = leave
+        self._stream = stream if stream is not None else sys.stderr
+        self._depth = 0
+        self._started: dict[int, float] = {}
+
+    def _is_terminal(self) -> bool:
+        return bool(getattr(self._stream, "isatty", lambda: False)())
 
     def on_start(self, task: Task) -> None:
+        self._depth += 1
+        if not self._is_terminal():
+            if self._depth == 1:
+                self._started[id(task)] = time.perf_counter()
+                count = f": {task.total} {task.unit}(s)" if task.total else ""
+                print(f"usdjaw: {task.what}{count}", file=self._stream, flush=True)
+            return
         from tqdm import tqdm
 
-        # disable=None: tqdm draws only when stderr is a terminal.
         self._bars[id(task)] = tqdm(total=task.total, desc=task.what, unit=task.unit, leave=self._leave,
-                                    disable=None)
+                                    file=self._stream)
 
     def on_advance(self, task: Task, n: int, status: str | None) -> None:
         bar = self._bars.get(id(task))
@@ -113,9 +131,14 @@ class TerminalProgress(Progress):
                 bar.set_postfix_str(status, refresh=False)
 
     def on_finish(self, task: Task) -> None:
+        self._depth -= 1
         bar = self._bars.pop(id(task), None)
         if bar is not None:
             bar.close()
+        started = self._started.pop(id(task), None)
+        if started is not None:
+            print(f"usdjaw: {task.what}: {task.done} {task.unit}(s) in {time.perf_counter() - started:.1f} s",
+                  file=self._stream, flush=True)
 
 
 def terminal_progress(quiet: bool = False) -> Progress | None:
