@@ -13,7 +13,9 @@ import pytest
 from conftest import cached_rig
 
 from usdjaw.solve.empirical import EmpiricalJawRig
-from usdjaw.solve.envelope import _CONVERGED, Envelope, _in_cube
+from usdjaw.solve.envelope import Envelope
+from usdjaw.solve.envelope_inverse import _CONVERGED
+from usdjaw.solve.envelope_spline import in_cube
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +64,7 @@ def _converged(env: Envelope, q: np.ndarray) -> np.ndarray:
 def test_the_grid_proves_inside_only_what_the_exact_inverse_confirms(envelope):
     q = _mixed_points(envelope, 0)
     proven = envelope._certainly_inside(q)
-    exact = _in_cube(envelope._inverse(q, None))
+    exact = in_cube(envelope._inverse(q, None))
     assert not (proven & ~exact & _converged(envelope, q)).any()
     # It decides nearly every inside point (the speed target depends on it).
     assert proven[:3000].mean() > 0.97
@@ -75,7 +77,7 @@ def test_grid_cells_marked_inside_are_inside(envelope):
     corners = np.stack(np.unravel_index(pick, grid.shape), axis=-1)
     rng = np.random.default_rng(2)
     q = grid.origin + (corners + rng.uniform(0.0, 1.0, corners.shape)) * grid.size
-    assert _in_cube(envelope._inverse(q, None)).all()
+    assert in_cube(envelope._inverse(q, None)).all()
 
 
 def test_project_and_contains_equal_the_exact_path(envelope):
