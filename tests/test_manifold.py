@@ -165,7 +165,7 @@ def test_width_jacobian_matches_finite_differences():
     rng = np.random.default_rng(10)
     points, centers = rng.normal(0, 10, (400, 3)), rng.normal(0, 10, (7, 3))
     theta = np.c_[rng.uniform(0, 0.4, 400), rng.normal(0, 0.05, (400, 2)), rng.normal(0, 3, (400, 3))]
-    corpus = mf._Corpus(points, theta, 90.0)
+    corpus = mf.Corpus(points, theta, 90.0)
     cost = mf._WidthCost(corpus, centers, 1e-2, mf._mean_metric(corpus))
 
     def residuals(log_sigmas):

@@ -64,7 +64,7 @@ expanded square keeps float64 precision), then one exp and one product with
 ``[psi | 1]`` give numerator and denominator together. Large batches run in
 chunks on two threads; the thin matrix products are issued as stacks of
 blocks small enough that OpenBLAS keeps each on one thread
-(:func:`_serial_matmul`), since its own threads, fighting the chunk threads
+(:func:`usdjaw.solve.manifold_rbf.serial_matmul`), since its own threads, fighting the chunk threads
 or a loaded machine, made a batch up to 10x slower. Eq. 1 is assembled from
 13 products of the angles' sines and cosines and one constant 13x9 matrix
 (:class:`_RigFrame`), the few numpy calls a single query can afford.
@@ -77,7 +77,6 @@ re-exported here.
 
 from __future__ import annotations
 
-import numpy as np
 
 from usdjaw.solve.manifold_centers import (  # noqa: F401  re-exported: importable from here as before
     CENTER_COUNTS,

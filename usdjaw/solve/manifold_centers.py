@@ -10,13 +10,13 @@ from numpy.typing import ArrayLike
 from usdjaw.errors import FitError
 from usdjaw.solve.manifold_fit import (
     MIN_POINTS_PER_CENTER,
-    _check_corpus,
-    _check_enough_points,
-    _Corpus,
-    _default_rotation_scale,
+    check_corpus,
+    check_enough_points,
+    Corpus,
+    default_rotation_scale,
     fit_manifold,
 )
-from usdjaw.solve.manifold_rbf import _check_frame
+from usdjaw.solve.manifold_rbf import check_frame
 from usdjaw.solve.transforms import check_points
 
 __all__ = ["CENTER_COUNTS", "CHOICE_TOLERANCE_MM", "uniform_centers", "choose_center_count"]
@@ -128,8 +128,8 @@ def choose_center_count(
     errors : dict of int to float
         Held-out RMS pose error (mm) per candidate.
     """
-    p, theta = _check_corpus(points, params)
-    c = _check_frame(frame)
+    p, theta = check_corpus(points, params)
+    c = check_frame(frame)
     if not 0.0 < holdout < 1.0:
         raise FitError(f"holdout must be a fraction in (0, 1), got {holdout}")
     counts = sorted({int(k) for k in candidates})
@@ -139,10 +139,10 @@ def choose_center_count(
     held = np.zeros(len(p), dtype=bool)
     held[gen.permutation(len(p))[: max(1, round(holdout * len(p)))]] = True
     # A short corpus cannot support the larger counts: they are not candidates, not failures.
-    _check_enough_points(int((~held).sum()), counts[0])
+    check_enough_points(int((~held).sum()), counts[0])
     counts = [n for n in counts if MIN_POINTS_PER_CENTER * n <= (~held).sum()]
-    scale = _default_rotation_scale(p, c) if rotation_scale is None else float(rotation_scale)
-    test = _Corpus(p[held], theta[held], scale)
+    scale = default_rotation_scale(p, c) if rotation_scale is None else float(rotation_scale)
+    test = Corpus(p[held], theta[held], scale)
     errors = {}
     for n in counts:
         centers = uniform_centers(sample_points, n, gen)

@@ -16,16 +16,27 @@ from usdjaw.progress import Progress
 from usdjaw.solve.ceres import run_solver
 from usdjaw.solve.manifold_rbf import (
     RBFManifold,
-    _check_centers,
-    _check_frame,
-    _exponent_basis,
-    _exponents,
-    _serial_matmul,
+    check_centers,
+    check_frame,
+    exponent_basis,
+    exponents,
+    serial_matmul,
 )
 from usdjaw.solve.traditional import rig_residuals
 from usdjaw.solve.transforms import check_points, matrix_from_rig_params
 
-__all__ = ["DEFAULT_WIDTH_FACTOR", "RIDGE", "WIDTH_RANGE", "MIN_POINTS_PER_CENTER", "fit_manifold", "regression_cost"]
+__all__ = [
+    "DEFAULT_WIDTH_FACTOR",
+    "RIDGE",
+    "WIDTH_RANGE",
+    "MIN_POINTS_PER_CENTER",
+    "fit_manifold",
+    "regression_cost",
+    "Corpus",
+    "check_corpus",
+    "check_enough_points",
+    "default_rotation_scale",
+]
 
 #: Initial width = this times the median distance of a centre to its nearest neighbour.
 DEFAULT_WIDTH_FACTOR = 1.5
@@ -54,7 +65,7 @@ _JITTER = 1e-12
 # --------------------------------------------------------------------------- fitting
 
 
-class _Corpus:
+class Corpus:
     """What Eq. 9 compares against: chin points and rig poses in the jaw frame.
 
     Parameters
@@ -94,8 +105,8 @@ def _kernels(points: np.ndarray, centers: np.ndarray, sigmas: np.ndarray) -> tup
     q : ndarray, shape (F, N)
         ``|p_f - mu_i|^2 / sigma_i^2``, so ``d g_i / d log sigma_i = g_i q``.
     """
-    offset, basis = _exponent_basis(centers, sigmas)
-    e = _exponents(points, offset, basis)
+    offset, basis = exponent_basis(centers, sigmas)
+    e = exponents(points, offset, basis)
     q = np.maximum(-2.0 * e, 0.0)
     e -= e.max(axis=1, keepdims=True)
     w = np.exp(e)
@@ -152,7 +163,7 @@ class _WidthCost(pyceres.CostFunction):
 
     Parameters
     ----------
-    corpus : _Corpus
+    corpus : Corpus
     centers : ndarray, shape (N, 3)
     ridge : float
         lambda, held fixed so the objective is one smooth function.
@@ -160,7 +171,7 @@ class _WidthCost(pyceres.CostFunction):
         Upper Cholesky factor L of the corpus-mean pose metric, ``|L d|^2 = d^T M d``.
     """
 
-    def __init__(self, corpus: _Corpus, centers: np.ndarray, ridge: float, ridge_metric: np.ndarray) -> None:
+    def __init__(self, corpus: Corpus, centers: np.ndarray, ridge: float, ridge_metric: np.ndarray) -> None:
         pyceres.CostFunction.__init__(self)
         self._corpus = corpus
         self._centers = centers
@@ -201,7 +212,7 @@ class _WidthCost(pyceres.CostFunction):
         w, q = _kernels(corpus.points, self._centers, np.exp(log_sigmas))
         linear = _LinearSolve(w, corpus.params, self._ridge)
         psi = linear.psi
-        theta = _serial_matmul(w, psi)
+        theta = serial_matmul(w, psi)
         ridge_res = (psi - self._mean) @ self._ridge_factor.T
         res, d_theta = corpus.residuals(theta, want)
         total = float(np.einsum("fi,fi->", res, res) + np.einsum("ij,ij->", ridge_res, ridge_res))
@@ -294,7 +305,7 @@ def _frame_chunks(frames: int) -> list[slice]:
     return [slice(s, s + _FIT_CHUNK) for s in range(0, frames, _FIT_CHUNK)]
 
 
-def _check_corpus(points: ArrayLike, params: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def check_corpus(points: ArrayLike, params: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Validated float64 chin points (F, 3) and parameters (F, 6), or ``FitError``."""
     try:
         p = check_points(points, "points")
@@ -310,7 +321,7 @@ def _check_corpus(points: ArrayLike, params: ArrayLike) -> tuple[np.ndarray, np.
     return p, theta
 
 
-def _check_enough_points(frames: int, centers: int) -> None:
+def check_enough_points(frames: int, centers: int) -> None:
     needed = MIN_POINTS_PER_CENTER * centers
     if frames < needed:
         raise FitError(
@@ -342,7 +353,7 @@ def _initial_sigmas(sigma: ArrayLike | None, centers: np.ndarray) -> np.ndarray:
     return s
 
 
-def _default_rotation_scale(points: np.ndarray, frame: np.ndarray) -> float:
+def default_rotation_scale(points: np.ndarray, frame: np.ndarray) -> float:
     """Median distance of the chin points from the rig origin: the jaw's reach."""
     return float(np.median(np.linalg.norm(points - frame[:3, 3], axis=1)))
 
@@ -367,10 +378,10 @@ def regression_cost(
     cost : float
         mm^2.
     """
-    p, theta = _check_corpus(points, params)
-    c = _check_frame(frame)
-    scale = _default_rotation_scale(p, c) if rotation_scale is None else float(rotation_scale)
-    res, _ = _Corpus(p, theta, scale).residuals(manifold.params(p), False)
+    p, theta = check_corpus(points, params)
+    c = check_frame(frame)
+    scale = default_rotation_scale(p, c) if rotation_scale is None else float(rotation_scale)
+    res, _ = Corpus(p, theta, scale).residuals(manifold.params(p), False)
     return float(np.einsum("fi,fi->", res, res))
 
 
@@ -419,30 +430,30 @@ def fit_manifold(
         On malformed input (shapes, NaN, duplicate centres, non-rigid frame),
         too few points for the centres, or a failed solve.
     """
-    p, theta = _check_corpus(points, params)
-    mu = _check_centers(centers)
-    _check_enough_points(len(p), len(mu))
-    c = _check_frame(frame)
+    p, theta = check_corpus(points, params)
+    mu = check_centers(centers)
+    check_enough_points(len(p), len(mu))
+    c = check_frame(frame)
     sigmas = _initial_sigmas(sigma, mu)
-    scale = _default_rotation_scale(p, c) if rotation_scale is None else float(rotation_scale)
+    scale = default_rotation_scale(p, c) if rotation_scale is None else float(rotation_scale)
     if not np.isfinite(scale) or scale <= 0:
         raise FitError(f"rotation_scale must be a positive length in mm, got {rotation_scale!r}")
     w, _ = _kernels(p, mu, sigmas)
     ridge = _ridge_weight(w)
     psi = _LinearSolve(w, theta, ridge).psi
     if refine:
-        psi, sigmas = _refine(_Corpus(p, theta, scale), mu, sigmas, ridge, progress)
+        psi, sigmas = _refine(Corpus(p, theta, scale), mu, sigmas, ridge, progress)
     return RBFManifold(mu, sigmas, psi)
 
 
-def _mean_metric(corpus: _Corpus) -> np.ndarray:
+def _mean_metric(corpus: Corpus) -> np.ndarray:
     """Upper Cholesky factor of the corpus-mean ``Jt^T Jt``, the pose metric on Theta."""
     _, d_theta = corpus.residuals(corpus.params, True)
     metric = np.einsum("fka,fkb->ab", d_theta, d_theta) / len(d_theta)
     return np.linalg.cholesky(metric).T
 
 
-def _refine(corpus: _Corpus, centers: np.ndarray, sigmas: np.ndarray, ridge: float, progress: Progress | None):
+def _refine(corpus: Corpus, centers: np.ndarray, sigmas: np.ndarray, ridge: float, progress: Progress | None):
     """Stage 2: pyceres on Eq. 9 + ridge over the log-widths.
 
     Returns

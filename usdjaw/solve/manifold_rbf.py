@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike
 from usdjaw.errors import FitError, InputError
 from usdjaw.solve.transforms import RIGID_TOLERANCE, check_points, check_transforms, rigidity_error
 
-__all__ = ["RBFManifold"]
+__all__ = ["RBFManifold", "check_centers", "check_frame", "exponent_basis", "exponents", "serial_matmul"]
 
 # Points per evaluation chunk and threads over chunks: the benchmark target
 # is two cores; a chunk keeps the (chunk, N) kernel block to a few MB.
@@ -52,7 +52,7 @@ class RBFManifold:
     """
 
     def __init__(self, centers: ArrayLike, sigmas: ArrayLike, weights: ArrayLike) -> None:
-        self.centers = _frozen(_check_centers(centers))
+        self.centers = _frozen(check_centers(centers))
         n = len(self.centers)
         self.sigmas = _frozen(np.asarray(sigmas, dtype=np.float64))
         self.weights = _frozen(np.asarray(weights, dtype=np.float64))
@@ -60,7 +60,7 @@ class RBFManifold:
             raise FitError(f"sigmas must be {n} finite widths > 0, got shape {self.sigmas.shape}")
         if self.weights.shape != (n, 6) or not np.all(np.isfinite(self.weights)):
             raise FitError(f"weights must be finite with shape ({n}, 6), got {self.weights.shape}")
-        self._offset, self._basis = _exponent_basis(self.centers, self.sigmas)
+        self._offset, self._basis = exponent_basis(self.centers, self.sigmas)
         self._values = np.concatenate([self.weights, np.ones((n, 1))], axis=1)
         self._rig: _RigFrame | None = None
 
@@ -105,19 +105,19 @@ class RBFManifold:
         # Checking C costs more than a single query, so the last one is kept.
         c = np.asarray(frame, dtype=np.float64)
         if self._rig is None or c.tobytes() != self._rig.frame.tobytes():
-            self._rig = _RigFrame(_check_frame(c).copy())
+            self._rig = _RigFrame(check_frame(c).copy())
         return self._rig
 
     def _params_chunk(self, points: np.ndarray) -> np.ndarray:
         """Eq. 3 for one chunk, (B, 3) -> (B, 6)."""
-        g = _exponents(points, self._offset, self._basis)
+        g = exponents(points, self._offset, self._basis)
         np.exp(g, out=g)
-        acc = _serial_matmul(g, self._values)
+        acc = serial_matmul(g, self._values)
         lost = acc[:, 6] < _UNDERFLOW
         if lost.any():
             # Far outside the envelope every Gaussian underflows; shifting the
             # exponents by their maximum leaves the ratio unchanged.
-            e = _exponents(points[lost], self._offset, self._basis)
+            e = exponents(points[lost], self._offset, self._basis)
             e -= e.max(axis=1, keepdims=True)
             acc[lost] = np.exp(e) @ self._values
         return acc[:, :6] / acc[:, 6:]
@@ -127,7 +127,7 @@ def _map_chunks(fn, rows: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     """``fn`` over chunks of ``rows``, on :data:`_EVAL_THREADS` threads when there are several.
 
     numpy releases the GIL in exp, trigonometry and matrix products, so the
-    threads run in parallel; :func:`_serial_matmul` keeps BLAS from adding
+    threads run in parallel; :func:`serial_matmul` keeps BLAS from adding
     threads of its own.
 
     Parameters
@@ -153,7 +153,7 @@ def _map_chunks(fn, rows: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return out
 
 
-def _serial_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def serial_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a @ b`` for a tall, thin product, as a stack of row blocks BLAS runs on one thread each.
 
     OpenBLAS threads a product of more than :data:`_BLAS_SERIAL_MADDS`
@@ -188,7 +188,7 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _check_centers(centers: ArrayLike) -> np.ndarray:
+def check_centers(centers: ArrayLike) -> np.ndarray:
     try:
         c = check_points(centers, "centers")
     except ValueError as exc:
@@ -205,7 +205,7 @@ def _query_points(points: ArrayLike) -> np.ndarray:
         raise InputError(str(exc)) from None
 
 
-def _check_frame(frame: ArrayLike) -> np.ndarray:
+def check_frame(frame: ArrayLike) -> np.ndarray:
     try:
         c = check_transforms(frame, "frame")
     except ValueError as exc:
@@ -215,7 +215,7 @@ def _check_frame(frame: ArrayLike) -> np.ndarray:
     return c
 
 
-def _exponent_basis(centers: np.ndarray, sigmas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def exponent_basis(centers: np.ndarray, sigmas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Offset o and matrix B with ``[q, |q|^2, 1] @ B = -|p - mu|^2 / (2 sigma^2)``, q = p - o.
 
     Centring on the centroid keeps |q| near the envelope's size, so the
@@ -233,7 +233,7 @@ def _exponent_basis(centers: np.ndarray, sigmas: np.ndarray) -> tuple[np.ndarray
     return offset, basis
 
 
-def _exponents(points: np.ndarray, offset: np.ndarray, basis: np.ndarray) -> np.ndarray:
+def exponents(points: np.ndarray, offset: np.ndarray, basis: np.ndarray) -> np.ndarray:
     """``-|p - mu_i|^2 / (2 sigma_i^2)`` for every pair, shape (M, N)."""
     q = points - offset
     if 0 < len(q) <= _FEW_POINTS:  # a single query pays per numpy call: the features in Python floats
@@ -242,7 +242,7 @@ def _exponents(points: np.ndarray, offset: np.ndarray, basis: np.ndarray) -> np.
     feats[:, :3] = q
     feats[:, 3] = np.einsum("ij,ij->i", q, q)
     feats[:, 4] = 1.0
-    return _serial_matmul(feats, basis)
+    return serial_matmul(feats, basis)
 
 
 class _RigFrame:

@@ -56,12 +56,12 @@ from usdjaw.solve.retarget_energy import (  # noqa: F401  BENDING_SCALE and the 
     BENDING_SCALE,
     RETARGET_PRESETS,
     RetargetWeights,
-    _solve_corrections,
+    solve_corrections,
 )
 from usdjaw.solve.retarget_regression import (  # noqa: F401  POSE_SAMPLE_WEIGHT: importable from here as before
     POSE_SAMPLE_WEIGHT,
-    _Lattice,
-    _regress,
+    Lattice,
+    regress,
 )
 from usdjaw.solve.transforms import matrix_from_rig_params, rigid_from_rotation_translation, transform_points
 
@@ -158,9 +158,9 @@ def _handedness(points: np.ndarray, sliders: np.ndarray) -> float:
 
     A proper similarity keeps it; a mirrored (left/right swapped) set flips it.
     """
-    centred = points - points.mean(axis=0)
+    centered = points - points.mean(axis=0)
     directions = sliders - sliders.mean(axis=0)
-    return float(np.linalg.det(centred.T @ directions))
+    return float(np.linalg.det(centered.T @ directions))
 
 
 def _check_poses(poses: list[TargetPose], sliders: np.ndarray, reference: np.ndarray, mode: str) -> None:
@@ -270,18 +270,18 @@ def retarget_rig(
     reach = float(np.linalg.norm(p_new - origin_init))
 
     known = np.vstack([sliders, neutral_s])
-    grid = _Lattice(lattice, known)
+    grid = Lattice(lattice, known)
     motions = matrix_from_rig_params(rig.manifold.params(rig.envelope.points(grid.points)), np.eye(4))
     at = grid.index(known)
     measured = [(at[-1], np.eye(4))]
     if mode == "full":
         measured += [(at[k], p.transform) for k, p in enumerate(poses) if p.transform is not None]
-    solved = _solve_corrections(
+    solved = solve_corrections(
         motions, envelope.points(grid.points), *grid.edges(), measured, axes, p_new, origin_init, reach, weights, progress
     )
     frame = rigid_from_rotation_translation(axes, solved.origin)
     count = len(rig.manifold.centers) if n_centers is None else int(n_centers)
-    manifold = _regress(rig, envelope, grid, solved, known, frame, p_new, reach, dense_samples, count, seed, progress)
+    manifold = regress(rig, envelope, grid, solved, known, frame, p_new, reach, dense_samples, count, seed, progress)
 
     new_rig = EmpiricalJawRig(
         frame=frame,

@@ -26,7 +26,7 @@ from usdjaw.solve.rotations import (
 )
 from usdjaw.solve.transforms import transform_points
 
-__all__ = ["BENDING_SCALE", "RetargetWeights", "RETARGET_PRESETS"]
+__all__ = ["BENDING_SCALE", "RetargetWeights", "RETARGET_PRESETS", "solve_corrections"]
 
 #: Scale of the bending term (see the module docstring); E_smooth = BENDING_SCALE * mean |Laplacian_s T|^2.
 BENDING_SCALE = 0.01
@@ -188,7 +188,7 @@ class _Corrections:
     summary: str
 
 
-def _solve_corrections(motions, chin_goal, edges, spacing, measured, axes, p, origin_init, reach,
+def solve_corrections(motions, chin_goal, edges, spacing, measured, axes, p, origin_init, reach,
                        weights: RetargetWeights, progress: Progress | None) -> _Corrections:
     """Eq. 13 (+ 14) with pyceres: one quaternion and translation per sample, the origin shared."""
     n = len(motions)
@@ -204,18 +204,18 @@ def _solve_corrections(motions, chin_goal, edges, spacing, measured, axes, p, or
         costs.append(cost)
         problem.add_residual_block(cost, None, [quats[i], trans[i], origin])
         problem.set_manifold(quats[i], pyceres.QuaternionManifold())
-    neighbours: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+    neighbors: list[list[tuple[int, float]]] = [[] for _ in range(n)]
     for (i, j), h in zip(edges, spacing):
-        neighbours[i].append((j, h))
-        neighbours[j].append((i, h))
+        neighbors[i].append((j, h))
+        neighbors[j].append((i, h))
     scale = np.sqrt(weights.smooth * BENDING_SCALE)
     for i in range(n):
-        if len(neighbours[i]) > 6:  # B: bent through its neighbours' terms, it has no Laplacian of its own
+        if len(neighbors[i]) > 6:  # B: bent through its neighbours' terms, it has no Laplacian of its own
             continue
-        cost = _BendCost(reach, scale / np.array([h for _, h in neighbours[i]]) ** 2)
+        cost = _BendCost(reach, scale / np.array([h for _, h in neighbors[i]]) ** 2)
         costs.append(cost)
         blocks = [quats[i], trans[i]]
-        for j, _ in neighbours[i]:
+        for j, _ in neighbors[i]:
             blocks += [quats[j], trans[j]]
         problem.add_residual_block(cost, None, blocks)
     for k, transform in measured:

@@ -19,13 +19,13 @@ from usdjaw.solve.transforms import (
     transform_points,
 )
 
-__all__ = ["POSE_SAMPLE_WEIGHT"]
+__all__ = ["POSE_SAMPLE_WEIGHT", "Lattice", "regress"]
 
 #: Each pose (and the neutral) counts as this many samples in the RBF regression, so the rig reproduces it.
 POSE_SAMPLE_WEIGHT = 50
 
 
-def _regress(rig, envelope, grid, solved, known, frame, p_new, reach, dense_samples, count, seed, progress):
+def regress(rig, envelope, grid, solved, known, frame, p_new, reach, dense_samples, count, seed, progress):
     """The new RBF map, regressed on retargeted poses at dense unit-cube samples.
 
     The samples cover the volume, its border (the lattice's faces) and the
@@ -44,7 +44,7 @@ def _regress(rig, envelope, grid, solved, known, frame, p_new, reach, dense_samp
     return fit_manifold(chin, theta, frame, centers, rotation_scale=reach, progress=progress)
 
 
-class _Lattice:
+class Lattice:
     """Unit-cube samples: a tensor lattice below the bottom face, plus one node for the bottom point B.
 
     Along each axis the samples are uniform plus every pose's own coordinate,

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usdjaw.capture.synthetic.bone_arch import _Arch, _profile
-from usdjaw.capture.synthetic.bone_fields import _Op, _ellipsoid, _local_coords, _round_box, _smin
+from usdjaw.capture.synthetic.bone_arch import Arch, profile
+from usdjaw.capture.synthetic.bone_fields import Op, ellipsoid, local_coords, round_box, smin
 from usdjaw.errors import LandmarkError
 from usdjaw.solve.frame import axes_from_x_and_hint
 
@@ -144,7 +144,7 @@ class _Tooth:
         """(3,) the occlusal end of the crown, jaw frame."""
         return self.center + self.axes[:, 1] * self.size[1]
 
-    def op(self, blend: float) -> _Op:
+    def op(self, blend: float) -> Op:
         """The crown as a field: a rounded box topped by its cusps."""
         half_md, height, half_bl = self.size[0] / 2, self.size[1], self.size[2] / 2
         # The box starts a quarter height inside the bone so the crown grows
@@ -152,23 +152,23 @@ class _Tooth:
         top = height if self.cusps == 0 else 0.8 * height
         box_c = np.array([0.0, (top - 0.25 * height) / 2, 0.0])
         box_half = np.array([half_md, (top + 0.25 * height) / 2, half_bl])
-        box = _round_box(box_c, box_half, 0.8 * min(half_md, half_bl))
+        box = round_box(box_c, box_half, 0.8 * min(half_md, half_bl))
         r = {0: 0.0, 1: 0.6 * half_md, 2: 0.55 * half_bl,
              4: 0.5 * min(half_md, half_bl)}[self.cusps]
         spots = {0: [], 1: [(0, 0)], 2: [(0, 0.45), (0, -0.45)],
                  4: [(0.45, 0.45), (0.45, -0.45), (-0.45, 0.45), (-0.45, -0.45)]}[self.cusps]
-        cusps = [_ellipsoid([m * half_md, height - r, b * half_bl], [r, r, r]) for m, b in spots]
+        cusps = [ellipsoid([m * half_md, height - r, b * half_bl], [r, r, r]) for m, b in spots]
         center, axes = self.center, self.axes
 
         def fn(X, Y, Z):
-            q = _local_coords(X, Y, Z, center, axes)
+            q = local_coords(X, Y, Z, center, axes)
             d = box(*q)
             for cusp in cusps:
-                d = _smin(d, cusp(*q), 0.3 * r)
+                d = smin(d, cusp(*q), 0.3 * r)
             return d
 
         reach = np.abs(axes) @ np.array([half_md, height, half_bl])
-        return _Op(fn, center - reach, center + reach, blend)
+        return Op(fn, center - reach, center + reach, blend)
 
 
 class BoneMeasurements:
@@ -180,11 +180,11 @@ class BoneMeasurements:
 
     Attributes
     ----------
-    spine : _Arch
+    spine : Arch
         Basal arch of the mandibular body, gonion to gonion.
     y_bottom, y_crest, half_bottom, half_top, lean, chin_bulge : callable
         Body-section profiles along ``spine`` (functions of u, mm).
-    lower_arch, upper_arch : _Arch
+    lower_arch, upper_arch : Arch
         Crest line of the lower teeth; the upper arch outside it.
     lower_teeth, upper_teeth : list of _Tooth
         One side's crowns, mid-plane to second molar (mirrored in use).
@@ -209,7 +209,7 @@ class BoneMeasurements:
         self.lower_teeth, u_lower = self._teeth_along(
             self.lower_arch, _LOWER_TEETH, arc_end, self.y_crest, up=1.0)
         tips = [t.tip[1] for t in self.lower_teeth]
-        self.y_occlusal = _profile(np.concatenate([[0.0], u_lower[1:], [1.0]]),
+        self.y_occlusal = profile(np.concatenate([[0.0], u_lower[1:], [1.0]]),
                                    np.concatenate([tips, [tips[-1]]]))
         self._build_upper(arc_end)
 
@@ -223,25 +223,25 @@ class BoneMeasurements:
         x = np.linspace(0.0, xg, 200)
         # U from the symphysis to the gonion; an exponent above 2 squares
         # the front off like a human chin.
-        self.spine = _Arch.from_half(
+        self.spine = Arch.from_half(
             np.stack([x, z_front - (z_front - zg) * (x / xg) ** 2.3], axis=1))
         ur = self.u_retro = self.spine.u_at_z(self.z_retro)
         rise = 0.14 * abs(cy)  # curve of Spee: the crest climbs towards the molars
         # Long jaws get relatively slender bodies (the depth grows slower
         # than the bone size).
         crest0, menton, gy = cy + 1.0 * s, cy - 32.0 * s**0.75, self.gonion[1]
-        self.y_bottom = _profile([0, 0.2 * ur, 0.6 * ur, ur, 1], [
+        self.y_bottom = profile([0, 0.2 * ur, 0.6 * ur, ur, 1], [
             menton, menton + 0.05 * (gy - menton), menton + 0.3 * (gy - menton),
             menton + 0.6 * (gy - menton), gy])
-        self.y_crest = _profile([0, 0.5 * ur, ur, 0.5 * (ur + 1), 1], [
+        self.y_crest = profile([0, 0.5 * ur, ur, 0.5 * (ur + 1), 1], [
             crest0, crest0 + 0.45 * rise, crest0 + rise, crest0 + 0.4 * rise, gy + 13.0 * s])
-        self.half_bottom = _profile([0, 0.5 * ur, ur, 1], [6.0 * s, 6.5 * s, 7.0 * s, 4.5 * s])
-        self.half_top = _profile([0, 0.5 * ur, ur, 1], [top_half0, 4.8 * s, 5.5 * s, 3.5 * s])
-        self.lean = _profile([0, 0.25 * ur, ur, 1], [lean0, 0.0, -7.0 * s, -5.0 * s])
+        self.half_bottom = profile([0, 0.5 * ur, ur, 1], [6.0 * s, 6.5 * s, 7.0 * s, 4.5 * s])
+        self.half_top = profile([0, 0.5 * ur, ur, 1], [top_half0, 4.8 * s, 5.5 * s, 3.5 * s])
+        self.lean = profile([0, 0.25 * ur, ur, 1], [lean0, 0.0, -7.0 * s, -5.0 * s])
         chin_width = 15.0 * s / self.spine.length  # mental protuberance, in u
         self.chin_bulge = lambda u: 4.5 * s * np.exp(-((np.abs(u) / chin_width) ** 2))
 
-    def _teeth_along(self, arch: _Arch, table: np.ndarray, arc_end: float,
+    def _teeth_along(self, arch: Arch, table: np.ndarray, arc_end: float,
                      anchor_y: Callable, up: float) -> tuple[list[_Tooth], np.ndarray]:
         """One side's crowns along ``arch``, widths scaled to end at ``arc_end``.
 
@@ -280,17 +280,17 @@ class BoneMeasurements:
     def _build_upper(self, lower_arc_end: float) -> None:
         """Upper arch outside the lower one: overjet in front, buccal overlap behind."""
         s, ur = self.s, self.u_retro
-        overjet = _profile([0, 0.3 * ur, ur, 1], [7.5 * s, 5.0 * s, 2.3 * s, 2.3 * s])
+        overjet = profile([0, 0.3 * ur, ur, 1], [7.5 * s, 5.0 * s, 2.3 * s, 2.3 * s])
         self.upper_arch = self.lower_arch.offset(overjet)
         # Upper crowns overlap the lower ones vertically (overbite): in front
         # of the incisors, outside the buccal cusps. Carving the mandible out
         # of the skull then seats them on the lower teeth.
-        overbite = _profile([0, 0.3 * ur, 0.45 * ur, 1], [2.5 * s, 1.5 * s, 1.0 * s, 1.0 * s])
+        overbite = profile([0, 0.3 * ur, 0.45 * ur, 1], [2.5 * s, 1.5 * s, 1.0 * s, 1.0 * s])
         arc_end = 1.05 * lower_arc_end
         self.upper_teeth, u_upper = self._teeth_along(
             self.upper_arch, _UPPER_TEETH, arc_end,
             lambda u: self.y_occlusal(u) - overbite(u), up=-1.0)
         cervical = [t.center[1] for t in self.upper_teeth]
-        self.y_upper_crest = _profile(np.concatenate([[0.0], u_upper[1:], [1.0]]),
+        self.y_upper_crest = profile(np.concatenate([[0.0], u_upper[1:], [1.0]]),
                                       np.concatenate([cervical, [cervical[-1]]]))
         self.u_upper_end = float(self.upper_arch.arc_to_u(arc_end))

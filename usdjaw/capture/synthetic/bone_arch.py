@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-__all__ = []
+__all__ = ["Arch", "profile"]
 
 
 # ---------------------------------------------------------------------------
@@ -19,7 +19,7 @@ __all__ = []
 
 
 @dataclass(frozen=True)
-class _Arch:
+class Arch:
     """A symmetric horizontal curve in the jaw frame's (x, z) plane.
 
     Attributes
@@ -36,7 +36,7 @@ class _Arch:
     u: np.ndarray
 
     @staticmethod
-    def from_half(half_xz: np.ndarray, samples: int = 48) -> "_Arch":
+    def from_half(half_xz: np.ndarray, samples: int = 48) -> "Arch":
         """Mirror a left half-curve (starting on the mid-plane) into an arch."""
         seg = np.linalg.norm(np.diff(half_xz, axis=0), axis=1)
         s = np.concatenate([[0.0], np.cumsum(seg)]) / seg.sum()
@@ -44,7 +44,7 @@ class _Arch:
         half = np.stack([np.interp(t, s, half_xz[:, 0]), np.interp(t, s, half_xz[:, 1])], 1)
         half[0, 0] = 0.0
         xz = np.concatenate([half[:0:-1] * [-1.0, 1.0], half])
-        return _Arch(xz, np.concatenate([-t[:0:-1], t]))
+        return Arch(xz, np.concatenate([-t[:0:-1], t]))
 
     @property
     def length(self) -> float:
@@ -69,10 +69,10 @@ class _Arch:
         n /= np.linalg.norm(n, axis=-1, keepdims=True)
         return p, np.stack([n[..., 1], -n[..., 0]], -1), n
 
-    def offset(self, distance: Callable[[np.ndarray], np.ndarray]) -> "_Arch":
+    def offset(self, distance: Callable[[np.ndarray], np.ndarray]) -> "Arch":
         """The curve moved outwards by ``distance(u)`` mm along its normals."""
         xz = self.xz + self.normals() * distance(self.u)[:, None]
-        return _Arch.from_half(xz[len(xz) // 2 :], samples=len(xz) // 2 + 1)
+        return Arch.from_half(xz[len(xz) // 2 :], samples=len(xz) // 2 + 1)
 
     def _half_arc(self) -> tuple[np.ndarray, np.ndarray]:
         """Parameters u >= 0 and arc lengths (mm) from the mid-plane."""
@@ -127,7 +127,7 @@ class _Arch:
         return u[:, None, :], offset[:, None, :]
 
 
-def _profile(knots_u, values) -> Callable[[np.ndarray], np.ndarray]:
+def profile(knots_u, values) -> Callable[[np.ndarray], np.ndarray]:
     """Smooth (C1, no overshoot) profile of |u| through the given knots."""
     spline = PchipInterpolator(np.asarray(knots_u, float), np.asarray(values, float))
     return lambda u: spline(np.clip(np.abs(u), 0.0, 1.0))

@@ -22,7 +22,21 @@ from usdjaw.errors import InputError
 if TYPE_CHECKING:  # only annotated here; bone_anatomy builds its primitives from this module
     from usdjaw.capture.synthetic.bone_anatomy import BoneFrame
 
-__all__ = ["FieldFn"]
+__all__ = [
+    "FieldFn",
+    "Op",
+    "bounds",
+    "box_of",
+    "capsules",
+    "ellipsoid",
+    "evaluate",
+    "local_coords",
+    "polygon_sdf",
+    "polygonize",
+    "round_box",
+    "smax",
+    "smin",
+]
 
 # A field function takes broadcastable coordinate arrays X (nx,1,1),
 # Y (1,ny,1), Z (1,1,nz) in jaw-frame mm and returns values (nx,ny,nz),
@@ -39,7 +53,7 @@ _FAR = 1.0e3  # field value of empty space (mm); any large positive number
 # ---------------------------------------------------------------------------
 
 
-def _smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+def smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
     """Polynomial smooth minimum (smooth union); blends over a band of width k."""
     if k <= 0:
         return np.minimum(a, b)
@@ -47,12 +61,12 @@ def _smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
     return b + (a - b) * h - k * h * (1.0 - h)
 
 
-def _smax(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+def smax(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
     """Polynomial smooth maximum (smooth intersection / subtraction)."""
-    return -_smin(-a, -b, k)
+    return -smin(-a, -b, k)
 
 
-def _local_coords(X, Y, Z, center: np.ndarray, axes: np.ndarray | None):
+def local_coords(X, Y, Z, center: np.ndarray, axes: np.ndarray | None):
     """Coordinates of grid points in a primitive's own frame.
 
     ``axes`` holds the primitive's unit axes as columns (jaw frame); None
@@ -64,12 +78,12 @@ def _local_coords(X, Y, Z, center: np.ndarray, axes: np.ndarray | None):
     return tuple(d[0] * axes[0, i] + d[1] * axes[1, i] + d[2] * axes[2, i] for i in range(3))
 
 
-def _ellipsoid(center, semi, axes=None) -> FieldFn:
+def ellipsoid(center, semi, axes=None) -> FieldFn:
     """Ellipsoid with semi-axes ``semi`` (3,), approximately a distance field."""
     center, semi = np.asarray(center, float), np.asarray(semi, float)
 
     def fn(X, Y, Z):
-        q = _local_coords(X, Y, Z, center, axes)
+        q = local_coords(X, Y, Z, center, axes)
         k0 = np.sqrt(sum((qi / r) ** 2 for qi, r in zip(q, semi)))
         k1 = np.sqrt(sum((qi / r**2) ** 2 for qi, r in zip(q, semi)))
         return k0 * (k0 - 1.0) / np.maximum(k1, 1e-12)
@@ -77,20 +91,20 @@ def _ellipsoid(center, semi, axes=None) -> FieldFn:
     return fn
 
 
-def _round_box(center, half, radius, axes=None) -> FieldFn:
+def round_box(center, half, radius, axes=None) -> FieldFn:
     """Box of half-extents ``half`` (3,) with edges rounded by ``radius``."""
     center, half = np.asarray(center, float), np.asarray(half, float)
 
     def fn(X, Y, Z):
         q = [np.abs(qi) - h + radius for qi, h in
-             zip(_local_coords(X, Y, Z, center, axes), half)]
+             zip(local_coords(X, Y, Z, center, axes), half)]
         outside = np.sqrt(sum(np.maximum(qi, 0.0) ** 2 for qi in q))
         return outside + np.minimum(np.maximum(np.maximum(q[0], q[1]), q[2]), 0.0) - radius
 
     return fn
 
 
-def _capsules(points, radii) -> FieldFn:
+def capsules(points, radii) -> FieldFn:
     """Chain of capsules through ``points`` (n, 3), radius varying (n,)."""
     points, radii = np.asarray(points, float), np.asarray(radii, float)
 
@@ -107,7 +121,7 @@ def _capsules(points, radii) -> FieldFn:
     return fn
 
 
-def _polygon_sdf(u: np.ndarray, v: np.ndarray, poly: np.ndarray) -> np.ndarray:
+def polygon_sdf(u: np.ndarray, v: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Signed distance to a closed 2-D polygon (negative inside).
 
     Parameters
@@ -139,7 +153,7 @@ def _polygon_sdf(u: np.ndarray, v: np.ndarray, poly: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Op:
+class Op:
     """One primitive blended into a shape.
 
     Attributes
@@ -165,13 +179,13 @@ class _Op:
     mirrored: bool = True
 
 
-def _box_of(center, semi) -> tuple[np.ndarray, np.ndarray]:
+def box_of(center, semi) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned box around ``center`` reaching ``semi`` (3,) either way."""
     center, semi = np.asarray(center, float), np.broadcast_to(np.asarray(semi, float), (3,))
     return center - semi, center + semi
 
 
-def _evaluate(ops: list[_Op], xs: np.ndarray, ys: np.ndarray, zs: np.ndarray) -> np.ndarray:
+def evaluate(ops: list[Op], xs: np.ndarray, ys: np.ndarray, zs: np.ndarray) -> np.ndarray:
     """Sample a shape's field on the grid xs >= 0 (x) ys (x) zs.
 
     Each primitive is evaluated only inside its bounding box grown by its
@@ -202,13 +216,13 @@ def _evaluate(ops: list[_Op], xs: np.ndarray, ys: np.ndarray, zs: np.ndarray) ->
                           zs[None, None, sl[2]])
             value = np.broadcast_to(value, field[sl].shape)
             if op.subtract:
-                field[sl] = _smax(field[sl], -value, op.blend)
+                field[sl] = smax(field[sl], -value, op.blend)
             else:
-                field[sl] = _smin(field[sl], value, op.blend)
+                field[sl] = smin(field[sl], value, op.blend)
     return field
 
 
-def _bounds(ops: list[_Op]) -> tuple[np.ndarray, np.ndarray]:
+def bounds(ops: list[Op]) -> tuple[np.ndarray, np.ndarray]:
     """Box (lo, hi) around every added primitive and its mirror image."""
     lo = np.min([op.lo for op in ops if not op.subtract], axis=0)
     hi = np.max([op.hi for op in ops if not op.subtract], axis=0)
@@ -249,13 +263,13 @@ def _axis(lo: float, hi: float, focus_lo: float, focus_hi: float, fine: float,
     return np.asarray(nodes)
 
 
-def _polygonise(ops: list[_Op], frame: BoneFrame, fine: float, coarse: float | None = None,
+def polygonize(ops: list[Op], frame: BoneFrame, fine: float, coarse: float | None = None,
                 focus: tuple[np.ndarray, np.ndarray] | None = None) -> trimesh.Trimesh:
     """Mesh a shape: sample, marching cubes, Taubin smoothing, to skull space.
 
     Parameters
     ----------
-    ops : list of _Op
+    ops : list of Op
         The shape.
     frame : BoneFrame
         Maps the jaw-frame result to skull space.
@@ -273,7 +287,7 @@ def _polygonise(ops: list[_Op], frame: BoneFrame, fine: float, coarse: float | N
         If the grid would exceed ``_MAX_NODES`` samples.
     """
     coarse = fine if coarse is None else coarse
-    lo, hi = _bounds(ops)
+    lo, hi = bounds(ops)
     pad = 3.0 * coarse
     lo, hi = lo - pad, hi + pad
     f_lo, f_hi = focus if focus is not None else (lo, hi)
@@ -283,7 +297,7 @@ def _polygonise(ops: list[_Op], frame: BoneFrame, fine: float, coarse: float | N
     if len(xs) * len(ys) * len(zs) > _MAX_NODES:
         raise InputError(f"grid step {fine:.3g} mm is too fine for this jaw "
                          f"({len(xs) * len(ys) * len(zs)} half-grid nodes)")
-    half = _evaluate(ops, xs, ys, zs)
+    half = evaluate(ops, xs, ys, zs)
     field = np.concatenate([half[:0:-1], half], axis=0)
     field[[0, -1]] = field[:, [0, -1]] = field[:, :, [0, -1]] = _FAR  # closed surface
     # With the field negative inside, skimage's default orientation puts faces outward.

@@ -39,9 +39,9 @@ import numpy as np
 import trimesh
 
 from usdjaw.capture.synthetic.bone_anatomy import BoneFrame, BoneMeasurements
-from usdjaw.capture.synthetic.bone_fields import _polygonise
-from usdjaw.capture.synthetic.mandible import _mandible_ops
-from usdjaw.capture.synthetic.skull import _skull_focus, _skull_ops
+from usdjaw.capture.synthetic.bone_fields import polygonize
+from usdjaw.capture.synthetic.mandible import mandible_ops
+from usdjaw.capture.synthetic.skull import skull_focus, skull_ops
 from usdjaw.errors import InputError
 
 __all__ = ["mandible_mesh", "skull_mesh"]
@@ -105,7 +105,7 @@ def mandible_mesh(condyle_left, condyle_right, chin, *,
     frame = BoneFrame.from_landmarks(condyle_left, condyle_right, chin)
     anatomy = BoneMeasurements(frame)
     step = _checked_resolution(resolution) or 2.4 * _step_scale(anatomy)
-    return _polygonise(_mandible_ops(anatomy), frame, step)
+    return polygonize(mandible_ops(anatomy), frame, step)
 
 
 def skull_mesh(condyle_left, condyle_right, chin, *,
@@ -144,4 +144,4 @@ def skull_mesh(condyle_left, condyle_right, chin, *,
     frame = BoneFrame.from_landmarks(condyle_left, condyle_right, chin)
     anatomy = BoneMeasurements(frame)
     fine = _checked_resolution(resolution) or 2.3 * _step_scale(anatomy)
-    return _polygonise(_skull_ops(anatomy), frame, fine, 1.8 * fine, _skull_focus(anatomy))
+    return polygonize(skull_ops(anatomy), frame, fine, 1.8 * fine, skull_focus(anatomy))

@@ -393,12 +393,12 @@ def add_measurement_noise(poses: np.ndarray, anatomy: Anatomy, rng: np.random.Ge
         raise InputError(f"add_measurement_noise: poses must be a finite (F, 4, 4) array; got shape {j.shape}")
     if not isinstance(anatomy, Anatomy) or not isinstance(rng, np.random.Generator):
         raise InputError("add_measurement_noise: pass an Anatomy and a numpy.random.Generator")
-    centre = np.mean([anatomy.condyle_left, anatomy.condyle_right, anatomy.chin], axis=0)
-    posed_centre = j[:, :3, :3] @ centre + j[:, :3, 3]
+    center = np.mean([anatomy.condyle_left, anatomy.condyle_right, anatomy.chin], axis=0)
+    posed_center = j[:, :3, :3] @ center + j[:, :3, 3]
     rot = matrix_from_compact_axis_angle(rng.normal(0.0, np.radians(anatomy.noise_rotation_deg), (len(j), 3)))
     shift = rng.normal(0.0, anatomy.noise_translation_mm, (len(j), 3))
     noise = np.zeros_like(j)
     noise[:, :3, :3] = rot
-    noise[:, :3, 3] = posed_centre - np.einsum("fij,fj->fi", rot, posed_centre) + shift
+    noise[:, :3, 3] = posed_center - np.einsum("fij,fj->fi", rot, posed_center) + shift
     noise[:, 3, 3] = 1.0
     return noise @ j

@@ -7,20 +7,20 @@ from __future__ import annotations
 import numpy as np
 
 from usdjaw.capture.synthetic.bone_anatomy import BoneMeasurements
-from usdjaw.capture.synthetic.bone_arch import _profile
+from usdjaw.capture.synthetic.bone_arch import profile
 from usdjaw.capture.synthetic.bone_fields import (
-    _Op,
-    _bounds,
-    _box_of,
-    _capsules,
-    _ellipsoid,
-    _evaluate,
-    _polygon_sdf,
-    _smax,
+    Op,
+    bounds,
+    box_of,
+    capsules,
+    ellipsoid,
+    evaluate,
+    polygon_sdf,
+    smax,
 )
-from usdjaw.capture.synthetic.mandible import _mandible_ops
+from usdjaw.capture.synthetic.mandible import mandible_ops
 
-__all__ = []
+__all__ = ["skull_focus", "skull_ops"]
 
 
 # ---------------------------------------------------------------------------
@@ -28,7 +28,7 @@ __all__ = []
 # ---------------------------------------------------------------------------
 
 
-def _snout_ops(a: BoneMeasurements) -> list[_Op]:
+def _snout_ops(a: BoneMeasurements) -> list[Op]:
     """Maxilla and nose: a block over the upper arch, and the alveolar ridge.
 
     In top view the block is the upper arch's outline closed behind the
@@ -39,7 +39,7 @@ def _snout_ops(a: BoneMeasurements) -> list[_Op]:
     """
     s, sb = a.s, a.sb
     arch, u_end = a.upper_arch, a.u_upper_end
-    rim_out = _profile([0, 0.3 * a.u_retro, u_end, 1], [5.5 * s, 6.5 * s, 8.0 * s, 8.0 * s])
+    rim_out = profile([0, 0.3 * a.u_retro, u_end, 1], [5.5 * s, 6.5 * s, 8.0 * s, 8.0 * s])
     rim = arch.offset(rim_out)
     keep = np.abs(rim.u) <= u_end
     # Behind the tuberosities the block runs back into the mid-face, however
@@ -66,14 +66,14 @@ def _snout_ops(a: BoneMeasurements) -> list[_Op]:
         # The sides lean in as they rise: a broad maxilla, a narrow nasal
         # bridge between the orbits.
         rise = np.clip((Y - y_palate) / (top - y_palate), 0.0, 1.0)
-        d = _polygon_sdf(X / (1.0 - 0.45 * rise), Z, outline) * (1.0 - 0.45 * rise)
-        return _smax(_smax(d, y_palate - Y, 3.0 * s), Y - top, 6.0 * s)
+        d = polygon_sdf(X / (1.0 - 0.45 * rise), Z, outline) * (1.0 - 0.45 * rise)
+        return smax(smax(d, y_palate - Y, 3.0 * s), Y - top, 6.0 * s)
 
     lo = np.array([outline[:, 0].min(), y_palate, z_back])
     hi = np.array([outline[:, 0].max(), max(y_nasion, y_tip), z_front])
-    ops = [_Op(block, lo, hi, 0.0, mirrored=False)]
+    ops = [Op(block, lo, hi, 0.0, mirrored=False)]
 
-    ridge_half = _profile([0, 0.3 * a.u_retro, u_end, 1], [4.5 * s, 5.0 * s, 6.0 * s, 6.0 * s])
+    ridge_half = profile([0, 0.3 * a.u_retro, u_end, 1], [4.5 * s, 5.0 * s, 6.0 * s, 6.0 * s])
     arc_end = float(arch.u_to_arc(u_end))
 
     def ridge(X, Y, Z):
@@ -81,42 +81,42 @@ def _snout_ops(a: BoneMeasurements) -> list[_Op]:
         yb = a.y_upper_crest(u) - 1.0 * s
         side = np.abs(n) - ridge_half(u)
         beyond = (arch.u_to_arc(np.abs(u)) - arc_end - 2.0 * s)  # round off behind the molars
-        d = _smax(_smax(side, yb - Y, 2.5 * s), Y - y_palate - 4.0 * s, 2.0 * s)
-        return _smax(d, beyond, 4.0 * s)
+        d = smax(smax(side, yb - Y, 2.5 * s), Y - y_palate - 4.0 * s, 2.0 * s)
+        return smax(d, beyond, 4.0 * s)
 
-    ops.append(_Op(ridge, np.array([outline[:, 0].min(), y_palate - 20 * s, z_back]),
+    ops.append(Op(ridge, np.array([outline[:, 0].min(), y_palate - 20 * s, z_back]),
                    np.array([outline[:, 0].max(), y_palate + 6 * s, z_front]), 3.0 * s,
                    mirrored=False))
     y_front = float(y_top(np.array(0.0), np.array(z_front)))
     nasal_h = 0.3 * (y_front - y_palate)
     nasal_c = np.array([0.0, y_palate + 0.45 * (y_front - y_palate), z_front - 1.0 * s])
     nasal_semi = np.array([0.1 * a.w, nasal_h, 10.0 * s])
-    ops.append(_Op(_ellipsoid(nasal_c, nasal_semi), *_box_of(nasal_c, nasal_semi), 2.0 * s,
+    ops.append(Op(ellipsoid(nasal_c, nasal_semi), *box_of(nasal_c, nasal_semi), 2.0 * s,
                    subtract=True, mirrored=False))
     return ops
 
 
-def _cranium_ops(a: BoneMeasurements) -> list[_Op]:
+def _cranium_ops(a: BoneMeasurements) -> list[Op]:
     """Braincase, mid-face, cheek bones, zygomatic arches, orbits, brows."""
     s, sb, w = a.s, a.sb, a.w
     vault_c, vault_semi = np.array([0.0, 46.0, -16.0]) * sb, np.array([68.0, 70.0, 92.0]) * sb
-    vault = _ellipsoid(vault_c, vault_semi)
+    vault = ellipsoid(vault_c, vault_semi)
     floor_y = 4.0 * s
 
     def braincase(X, Y, Z):
         # The skull base: cut just above the condyles, lowest in the
         # mid-line and dropping towards the back where the occiput curls under.
         floor = floor_y + 0.25 * np.minimum(Z, 0.0) + 0.004 * X**2 / sb
-        return _smax(vault(X, Y, Z), floor - Y, 8.0 * s)
+        return smax(vault(X, Y, Z), floor - Y, 8.0 * s)
 
-    ops = [_Op(braincase, *_box_of(vault_c, vault_semi), 0.0, mirrored=False)]
+    ops = [Op(braincase, *box_of(vault_c, vault_semi), 0.0, mirrored=False)]
     face_c, face_semi = np.array([0.0, 16.0 * sb, 33.0 * sb]), np.array([0.5 * w, 30 * sb, 45 * sb])
-    ops.append(_Op(_ellipsoid(face_c, face_semi), *_box_of(face_c, face_semi), 8.0 * s,
+    ops.append(Op(ellipsoid(face_c, face_semi), *box_of(face_c, face_semi), 8.0 * s,
                    mirrored=False))
     z_cheek = 56.0 * sb
     cheek_c = np.array([0.48 * w, 8.0 * sb, z_cheek])
     cheek_semi = np.array([9 * a.sw, 12 * sb, 10 * sb])
-    ops.append(_Op(_ellipsoid(cheek_c, cheek_semi), *_box_of(cheek_c, cheek_semi), 5.0 * s))
+    ops.append(Op(ellipsoid(cheek_c, cheek_semi), *box_of(cheek_c, cheek_semi), 5.0 * s))
     # Zygomatic arch: from the root above the articular eminence, outside
     # the coronoid process, forward to the cheek bone; two stacked rods
     # give its flat, tall section.
@@ -124,7 +124,7 @@ def _cranium_ops(a: BoneMeasurements) -> list[_Op]:
         arch = np.array([[0.56 * w, 6.0 * s + dy, 2.0 * s], [0.66 * w, 5.0 * s + dy, 18.0 * s],
                          [0.6 * w, 6.0 * s + dy, z_cheek]])
         r = np.array([3.2, 2.8, 3.5]) * s
-        ops.append(_Op(_capsules(arch, r), arch.min(0) - r.max(), arch.max(0) + r.max(), 3.0 * s))
+        ops.append(Op(capsules(arch, r), arch.min(0) - r.max(), arch.max(0) + r.max(), 3.0 * s))
     orbit_c = np.array([0.31 * w, 25.0 * sb, 62.0 * sb])
     orbit_semi = np.array([18.0, 16.5, 20.0]) * sb
     # Orbital margin: a ring round each opening, its lateral side set back,
@@ -134,23 +134,23 @@ def _cranium_ops(a: BoneMeasurements) -> list[_Op]:
                      orbit_c[1] + 17.5 * sb * np.sin(angle),
                      (68.0 - 7.0 * np.cos(angle)) * sb], axis=1)
     ring_r = (2.6 + 1.6 * np.maximum(np.sin(angle), 0.0)) * sb
-    ops.append(_Op(_capsules(ring, ring_r), ring.min(0) - ring_r.max(), ring.max(0) + ring_r.max(),
+    ops.append(Op(capsules(ring, ring_r), ring.min(0) - ring_r.max(), ring.max(0) + ring_r.max(),
                    5.0 * s))
     glabella = np.array([[0.0, 41.0 * sb, 79.0 * sb], [0.12 * w, 41.0 * sb, 77.0 * sb]])
-    ops.append(_Op(_capsules(glabella, np.array([5.0, 4.5]) * sb), glabella.min(0) - 5 * sb,
+    ops.append(Op(capsules(glabella, np.array([5.0, 4.5]) * sb), glabella.min(0) - 5 * sb,
                    glabella.max(0) + 5 * sb, 5.0 * s))
-    ops.append(_Op(_ellipsoid(orbit_c, orbit_semi), *_box_of(orbit_c, orbit_semi), 2.0 * s,
+    ops.append(Op(ellipsoid(orbit_c, orbit_semi), *box_of(orbit_c, orbit_semi), 2.0 * s,
                    subtract=True))
     return ops
 
 
-def _temporal_ops(a: BoneMeasurements) -> list[_Op]:
+def _temporal_ops(a: BoneMeasurements) -> list[Op]:
     """Temporal bone around each joint: fossa roof, eminence, mastoid, ear."""
     s, w = a.s, a.w
 
     def blob(center, semi, blend):
         center, semi = np.asarray(center, float), np.asarray(semi, float)
-        return _Op(_ellipsoid(center, semi), *_box_of(center, semi), blend)
+        return Op(ellipsoid(center, semi), *box_of(center, semi), blend)
 
     ops = [
         blob([0.55 * w, 11.0 * s, -6.0 * s], [13.0 * a.sw, 9.0 * s, 18.0 * s], 6.0 * s),
@@ -161,15 +161,15 @@ def _temporal_ops(a: BoneMeasurements) -> list[_Op]:
         blob([0.5 * w, -6.0 * s, -22.0 * s], [7.0 * a.sw, 12.0 * s, 8.0 * s], 5.0 * s),  # mastoid
     ]
     ear = np.array([[0.56 * w, 6.0 * s, -15.0 * s], [0.75 * w, 6.0 * s, -15.0 * s]])
-    ops.append(_Op(_capsules(ear, np.array([3.5, 3.5]) * s), ear.min(0) - 4 * s,
+    ops.append(Op(capsules(ear, np.array([3.5, 3.5]) * s), ear.min(0) - 4 * s,
                    ear.max(0) + 4 * s, 1.5 * s, subtract=True))
     base = np.array([[0.0, 3.0 * s, -35.0 * a.sb], [0.0, 3.0 * s, 15.0 * a.sb]])
-    ops.append(_Op(_capsules(base, np.array([9.0, 7.0]) * s), base.min(0) - 9 * s,
+    ops.append(Op(capsules(base, np.array([9.0, 7.0]) * s), base.min(0) - 9 * s,
                    base.max(0) + 9 * s, 6.0 * s, mirrored=False))
     return ops
 
 
-def _skull_ops(a: BoneMeasurements) -> list[_Op]:
+def skull_ops(a: BoneMeasurements) -> list[Op]:
     """Every primitive of the skull, ending with the mandible carved out.
 
     Carving the mandible, grown by a joint-space gap, out of the skull makes
@@ -178,19 +178,19 @@ def _skull_ops(a: BoneMeasurements) -> list[_Op]:
     """
     bone = [*_cranium_ops(a), *_temporal_ops(a), *_snout_ops(a)]
     teeth = [t.op(0.6 * a.s) for t in a.upper_teeth]
-    mandible = _mandible_ops(a)
-    lo, hi = _bounds(mandible)
+    mandible = mandible_ops(a)
+    lo, hi = bounds(mandible)
     gap = 1.0 * a.s
 
     def jaw(X, Y, Z):
-        return _evaluate(mandible, X[:, 0, 0], Y[0, :, 0], Z[0, 0, :]) - gap
+        return evaluate(mandible, X[:, 0, 0], Y[0, :, 0], Z[0, 0, :]) - gap
 
     # Carve orbits, nose and ears only after every bump is in place.
     return [*(op for op in bone if not op.subtract), *teeth, *(op for op in bone if op.subtract),
-            _Op(jaw, lo, hi, 0.0, subtract=True, mirrored=False)]
+            Op(jaw, lo, hi, 0.0, subtract=True, mirrored=False)]
 
 
-def _skull_focus(a: BoneMeasurements) -> tuple[np.ndarray, np.ndarray]:
+def skull_focus(a: BoneMeasurements) -> tuple[np.ndarray, np.ndarray]:
     """Jaw-frame box (lo, hi) of the upper teeth and the face in front of
     the molars: the skull's fine grid goes there, the braincase is coarse."""
     s = a.s
