@@ -76,7 +76,8 @@ def write_json(tmp_path, data):
 
 
 def test_landmarks_units_are_converted(tmp_path):
-    data = {**GOOD_LANDMARKS, "units": "cm", "chin": [0, -4.8, 6.2]}
+    # Every point in cm (a file with condyles in mm but "cm" declared is refused: see test_faults).
+    data = {"units": "cm", "condyle_left": [5, -0.8, -1.5], "condyle_right": [-5, -0.8, -1.5], "chin": [0, -4.8, 6.2]}
     lm = load_landmarks(write_json(tmp_path, data))
     np.testing.assert_allclose(lm["chin"], [0, -48, 62])
 

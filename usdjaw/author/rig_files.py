@@ -69,7 +69,11 @@ def open_rig(path: os.PathLike | str, prim_path: str | None = None) -> tuple[Usd
             names = ", ".join(str(p.GetPath()) for p in rigs)
             raise InputError(f"{path}: several JawRig prims ({names}); name one with --prim")
         prim = rigs[0]
-    return stage, prim, rig_from_data(read_jaw_rig(prim))
+    try:
+        data = read_jaw_rig(prim)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    return stage, prim, rig_from_data(data)
 
 
 def load_rig(path: os.PathLike | str, prim_path: str | None = None) -> EmpiricalJawRig:

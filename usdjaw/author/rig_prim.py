@@ -342,9 +342,13 @@ def _stored_problems(prim: Usd.Prim) -> list[RigProblem]:
             if name != MIDDLE:
                 problems.append(RigProblem("authored", name, "is not authored; the rig cannot pose the jaw without "
                                            "it (restore the file usdjaw wrote, or refit)"))
-        elif attr.GetTypeName() != want:
-            problems.append(RigProblem("types", name, f"is authored as {attr.GetTypeName()}, but the JawRig schema "
-                                       f"says {want}; restore the file usdjaw wrote, or refit"))
+        else:
+            # The composed type name is the schema's whatever a layer says: the
+            # strongest spec tells what was authored (a hand edit to double).
+            authored = [str(spec.typeName) for spec in attr.GetPropertyStack() if spec.typeName]
+            if authored and authored[0] != str(want):
+                problems.append(RigProblem("types", name, f"is authored as {authored[0]}, but the JawRig schema "
+                                           f"says {want}; restore the file usdjaw wrote, or refit"))
     return problems
 
 

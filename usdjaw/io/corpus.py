@@ -95,6 +95,8 @@ def load_corpus(path: os.PathLike | str) -> Corpus:
     """
     path = Path(path)
     src = str(path)
+    if path.is_dir():
+        raise CorpusError(f"{src}: is a folder, not a corpus file; give the .npz file's path")
     if not path.is_file():
         raise CorpusError(f"{src}: corpus file not found")
     with open(path, "rb") as fh:

@@ -13,6 +13,9 @@ __all__ = ["MESH_SUFFIXES", "load_mesh", "load_mesh_vertices"]
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl")
 
+#: No vertex of a skull-space mesh lies farther from the origin than this (100 m).
+MAX_COORDINATE_MM = 1e5
+
 
 def load_mesh(path: os.PathLike | str):
     """Read a triangle mesh with trimesh, without processing that would reorder vertices.
@@ -30,16 +33,31 @@ def load_mesh(path: os.PathLike | str):
     path = Path(path)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path}: unsupported mesh format; use one of {', '.join(MESH_SUFFIXES)}")
+    if path.is_dir():
+        raise MeshError(f"{path}: is a folder, not a mesh file; give the {path.suffix or 'OBJ'} file's path")
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
+    except ImportError:
+        # trimesh reaches for optional decoders (charset_normalizer, ...) on bytes it cannot read as text.
+        raise MeshError(f"{path}: cannot read it as a {path.suffix[1:].upper()} mesh (not text or a known "
+                        "binary layout); export it again as OBJ, PLY or STL") from None
     except Exception as exc:  # trimesh raises many types for bad files
-        raise MeshError(f"{path}: cannot read mesh ({exc})") from None
-    if len(getattr(mesh, "vertices", ())) == 0:
+        raise MeshError(f"{path}: cannot read it as a {path.suffix[1:].upper()} mesh ({exc})") from None
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))))
+    if len(vertices) == 0:
         raise MeshError(f"{path}: the mesh has no vertices")
-    if not np.isfinite(mesh.vertices).all():
-        raise MeshError(f"{path}: the mesh has NaN or infinite vertex coordinates")
+    if len(getattr(mesh, "faces", ())) == 0:
+        raise MeshError(f"{path}: the mesh has no faces (a point cloud?); usdjaw needs a triangle mesh")
+    finite = np.isfinite(vertices).all(axis=1)
+    if not finite.all():
+        raise MeshError(f"{path}: vertex {int(np.flatnonzero(~finite)[0])} has NaN or infinite coordinates")
+    far = np.abs(vertices).max(axis=1) > MAX_COORDINATE_MM
+    if far.any():
+        i = int(np.flatnonzero(far)[0])
+        raise MeshError(f"{path}: vertex {i} lies {np.abs(vertices[i]).max():.3g} mm from the origin (more than "
+                        f"{MAX_COORDINATE_MM:g}); a stray vertex, or a mesh in other units than mm")
     return mesh
 
 
