@@ -21,6 +21,7 @@ from usdjaw.author.stage import millimetres_per_unit
 from usdjaw.errors import InputError
 
 __all__ = [
+    "animated_controls",
     "CONTROL_MODES",
     "SLIDER_ATTRIBUTES",
     "CHIN_ATTRIBUTE",
@@ -114,6 +115,13 @@ def _animated_times(attribute: Usd.Attribute) -> np.ndarray:
         frames = np.arange(math.floor(knots[0]), math.ceil(knots[-1]) + 1, dtype=np.float64)
         return np.union1d(knots, frames)
     return np.array(attribute.GetTimeSamples(), dtype=np.float64)
+
+
+def animated_controls(rig_prim: Usd.Prim) -> list[str]:
+    """The names of the rig's controls (for its ``jaw:controlMode``) that carry time samples or a spline."""
+    mode = rig_prim.GetAttribute(MODE_ATTRIBUTE).Get()
+    names = SLIDER_ATTRIBUTES if mode == "sliders" else (CHIN_ATTRIBUTE,)
+    return [n for n in names if len(_animated_times(rig_prim.GetAttribute(n)))]
 
 
 def read_control_curves(stage: Usd.Stage, rig_prim: Usd.Prim, times: ArrayLike | None = None) -> ControlCurves:

@@ -37,7 +37,7 @@ from pathlib import Path
 
 from usdjaw.errors import InputError, OutputError, OutputExistsError, UsdjawError
 
-__all__ = ["check_outputs", "check_input_file", "atomic_outputs", "one_unit", "leftovers", "remove_leftovers",
+__all__ = ["USD_SUFFIXES", "check_outputs", "check_input_file", "atomic_outputs", "one_unit", "leftovers", "remove_leftovers",
            "OutputError"]
 
 _TMP_TAG, _OLD_TAG = "usdjaw-tmp", "usdjaw-old"
@@ -51,8 +51,13 @@ def _same_file(a: Path, b: Path) -> bool:
         return os.path.abspath(a) == os.path.abspath(b)
 
 
+#: Layer formats ``Sdf.Layer.Export`` writes (a .usdz is a package: build it from a .usdc with usdzip).
+USD_SUFFIXES = (".usda", ".usdc", ".usd")
+
+
 def check_outputs(paths: Sequence[os.PathLike | str], force: bool,
-                  inputs: Iterable[os.PathLike | str | None] = ()) -> list[Path]:
+                  inputs: Iterable[os.PathLike | str | None] = (),
+                  suffixes: Sequence[str] | None = None) -> list[Path]:
     """Refuse, before any work, outputs that cannot or must not be written.
 
     Parameters
@@ -64,6 +69,10 @@ def check_outputs(paths: Sequence[os.PathLike | str], force: bool,
     inputs : iterable of path-like or None
         The command's input files (None entries are skipped): no output may
         be one of them or a link to one, even with ``force``.
+    suffixes : sequence of str, optional
+        The file endings these outputs may have (case-insensitive), e.g.
+        :data:`USD_SUFFIXES`; a writer dispatching on the suffix would
+        otherwise write a format nothing reads back under that name.
 
     Raises
     ------
@@ -83,6 +92,10 @@ def check_outputs(paths: Sequence[os.PathLike | str], force: bool,
         seen[key] = p
         if p.is_dir():
             raise OutputError(f"{p}: is a folder; give a file name for this output")
+        if suffixes is not None and p.suffix.lower() not in suffixes:
+            raise OutputError(f"{p}: this output is written as {' / '.join(suffixes)}; give a name ending in "
+                              f"{suffixes[0]}" + (" (package a .usdc with usdzip for a .usdz)"
+                                                  if p.suffix.lower() == ".usdz" else ""))
         for i in ins:
             if (p.exists() and _same_file(p, i)) or os.path.abspath(p) == os.path.abspath(i):
                 raise OutputError(f"{p}: is the input {i}; inputs are never overwritten, choose another output path")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,13 @@ import numpy as np
 from usdjaw.errors import CurveError
 
 __all__ = ["CURVE_COLUMNS", "read_curves", "write_curves"]
+
+# Python's float() also reads "1_0" (as 10), " 1", "infinity" and "nan": a CSV
+# cell must be a plain decimal (non-finite values are named separately below).
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^[+-]?(nan|inf|infinity)$", re.I)
+
+#: No chin point lies farther from the skull origin than this (10 m).
+MAX_CHIN_MM = 1e4
 
 CURVE_COLUMNS = {"sliders": ("sx", "sy", "sz"), "chin": ("x", "y", "z")}
 
@@ -60,13 +68,17 @@ def read_curves(path: os.PathLike | str, kind: str, contiguous: bool = False) ->
             continue
         if len(row) != len(header):
             raise CurveError(f"{path}: line {line} has {len(row)} fields, expected {len(header)}")
-        try:
-            numbers = [float(c) for c in row]
-        except ValueError:
-            raise CurveError(f"{path}: line {line} has a non-numeric value: {','.join(row)!r}") from None
+        bad = [c for c in row if not _NUMBER.match(c.strip())]
+        if bad:
+            raise CurveError(f"{path}: line {line} has a non-numeric value {bad[0]!r} "
+                             f"(in {','.join(row)!r}); write decimals like 0.25 or 1e-3")
+        numbers = [float(c) for c in row]
         if not np.isfinite(numbers).all():
             name = header[int(np.flatnonzero(~np.isfinite(numbers))[0])]
             raise CurveError(f"{path}: line {line} column '{name}' is not finite")
+        if kind == "chin" and max(abs(v) for v in numbers[1:]) > MAX_CHIN_MM:
+            raise CurveError(f"{path}: line {line} puts the chin {max(abs(v) for v in numbers[1:]):.3g} mm from the "
+                             f"skull origin (more than {MAX_CHIN_MM:g}); chin curves are in mm, skull space")
         frames.append(numbers[0])
         values.append(numbers[1:])
     if not frames:

@@ -9,7 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from usdjaw.io.atomic import check_outputs
+from usdjaw.errors import InputError
+from usdjaw.io.atomic import USD_SUFFIXES, check_outputs
 from usdjaw.io.curves import read_curves
 from usdjaw.pipeline.pose import CurveEvaluation, evaluate_curves
 
@@ -58,12 +59,17 @@ def bake_file(rig_path: Path, output: Path, *, curves: Path | None = None, kind:
     BakeRun
     """
     from usdjaw.author.bake import write_animation
-    from usdjaw.author.controls import ControlCurves, read_control_curves
+    from usdjaw.author.controls import ControlCurves, animated_controls, read_control_curves
     from usdjaw.author.rig_files import open_rig
 
-    check_outputs([output], force)
+    check_outputs([output], force, inputs=[rig_path, curves], suffixes=USD_SUFFIXES)
     stage, rig_prim, rig = open_rig(rig_path, prim)
     if curves is None:
+        if not animated_controls(rig_prim):
+            raise InputError(
+                f"{rig_path}: {rig_prim.GetPath()} has no control curves (no time samples or splines on its "
+                "jaw:sx/sy/sz or jaw:chin); author curves in a layer over the rig, or bake --sliders/--chin CSV"
+            )
         times, values, kind = read_control_curves(stage, rig_prim)
         controls = None  # the curves stay in the sublayered input, the source of truth
     else:

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from usdjaw.errors import InputError
-from usdjaw.io.atomic import check_outputs, one_unit
+from usdjaw.io.atomic import USD_SUFFIXES, check_outputs, one_unit
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.fit_files import fit_output_paths, write_fit_outputs
 from usdjaw.io.landmarks import load_landmarks
@@ -161,7 +161,8 @@ def fit_files(
     if rig_path is not None and not kind.writes_usd:
         raise InputError(f"{rig_path}: the {rig} rig is not written as USD; give out_dir for fit.json and fit.npz")
     inputs = [corpus_path, landmarks_path, mesh_path, skull_path]
-    check_outputs((fit_output_paths(out_dir) if out_dir else []) + ([rig_path] if rig_path else []), force, inputs)
+    check_outputs(fit_output_paths(out_dir) if out_dir else [], force, inputs)
+    check_outputs([rig_path] if rig_path else [], force, inputs, suffixes=USD_SUFFIXES)
     corpus = load_corpus(corpus_path)
     landmarks = load_landmarks(landmarks_path)
     mandible = load_mesh(mesh_path) if mesh_path else None

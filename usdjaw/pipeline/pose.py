@@ -88,7 +88,7 @@ def pose_file(rig_path: Path, curves_path: Path, kind: str, output: Path, *, pri
     """
     from usdjaw.author.rig_files import load_rig
 
-    check_outputs([output], force)
+    check_outputs([output], force, inputs=[rig_path, curves_path], suffixes=(".csv",))
     frames, values = read_curves(curves_path, kind)
     rig = load_rig(rig_path, prim)
     ev = evaluate_curves(rig, kind, values)

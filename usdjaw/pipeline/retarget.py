@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from usdjaw.io.atomic import check_outputs
+from usdjaw.io.atomic import USD_SUFFIXES, check_outputs
 from usdjaw.io.target_poses import load_target_poses
 from usdjaw.progress import Progress
 from usdjaw.solve.retarget import RETARGET_PRESETS, RetargetResult, RetargetWeights
@@ -68,7 +68,7 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
     from usdjaw.author.rig_files import load_rig, write_rig_asset
     from usdjaw.solve.retarget import retarget_rig
 
-    check_outputs([output], force)
+    check_outputs([output], force, inputs=[rig_path, poses_path, character], suffixes=USD_SUFFIXES)
     weights = retarget_weights(preset, **(lambdas or {}))
     reference = load_rig(rig_path)
     target = load_target_poses(poses_path)

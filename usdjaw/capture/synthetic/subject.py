@@ -119,6 +119,8 @@ def make_subject(
     """
     if int(frames) != frames or frames < 60:
         raise InputError(f"frames must be a whole number >= 60, got {frames}")
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**63:
+        raise InputError(f"seed must be a whole number from 0 to 2**63 - 1, got {seed}")
     anatomy = get_anatomy(name)
     model = TMJModel(anatomy)
     take_frames = default_take_frames(frames) if take_frames is None else take_frames
