@@ -1,4 +1,4 @@
-"""The synthetic renderer: geometry of what it draws, occlusion, files of DESIGN §8."""
+"""The synthetic renderer: geometry of what it draws, occlusion, files of docs/file-formats.md#rendered-session."""
 
 from __future__ import annotations
 

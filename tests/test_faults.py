@@ -247,7 +247,8 @@ CASES = [
          message=r"sliders\.csv.*line 2"),
     Case("pose/sliders-huge", POSE_S, write("sliders.csv", "frame,sx,sy,sz\n0,1e300,0,0\n"), code=0,
          new=("out.csv",)),
-    Case("pose/chin-huge", POSE_C, write("chin_track.csv", "frame,x,y,z\n0,1e300,0,0\n"), code=0, new=("out.csv",)),
+    Case("pose/chin-huge", POSE_C, write("chin_track.csv", "frame,x,y,z\n0,1e300,0,0\n"),
+         message=r"chin_track\.csv.*line 2"),
     Case("pose/sliders-binary", POSE_S, write("sliders.csv", GARBAGE), message=r"sliders\.csv"),
     Case("pose/output-is-input", ["pose", "rig.usda", "--sliders", "sliders.csv", "-o", "sliders.csv", "--force"],
          message=r"sliders\.csv.*input"),
@@ -295,45 +296,7 @@ CASES = [
 
 
 #: Cases that still fail, being fixed (issue "Reliability"); strict, so a fixed case must leave this list.
-KNOWN_FAILING = set("""
-fit/corpus-is-a-folder
-fit/corpus-huge
-fit/corpus-in-metres
-fit/landmarks-folder
-fit/landmarks-units-list
-fit/landmarks-bools
-fit/landmarks-underscore-number
-fit/landmarks-cm-but-mm
-fit/landmarks-swapped-condyles
-fit/landmarks-far-from-corpus
-fit/mesh-huge-vertex
-fit/mesh-in-metres
-fit/output-txt
-fit/output-is-corpus
-fit/output-onto-mesh
-pose/rig-frame-deleted
-pose/rig-frame-double
-pose/rig-tiny-sigma
-pose/rig-weights-string
-pose/sliders-underscore
-pose/chin-huge
-pose/output-is-input
-pose/output-is-rig
-bake/output-txt
-bake/output-is-track
-bake/no-controls
-retarget/output-is-rig
-retarget/output-is-poses
-validate/tiny-sigma
-validate/meters-per-unit-zero
-synth/seed-negative
-fit/mesh-garbage
-fit/output-usdz
-pose/rig-garbage
-pose/rig-not-usd-text
-validate/garbage
-validate/folder
-""".split())
+KNOWN_FAILING: set[str] = set()
 
 
 def _leftovers(folder: Path) -> list[str]:

@@ -33,7 +33,7 @@ def test_six_dof_reproduces_a_noise_free_corpus():
 def test_traditional_rigs_cannot_explain_the_tmj(rig_errors):
     three, five = rig_errors["3dof"].stats, rig_errors["5dof"].stats
     # Measured 0.72 mm (3-DOF, free pivot) and 0.19 mm (5-DOF); the issue asks > 1 mm for the
-    # 3-DOF rig, which this TMJ model within DESIGN §7's ranges does not give (see closing note).
+    # 3-DOF rig, which this TMJ model within the ranges of docs/design-notes.md#synthetic-subject does not give (see closing note).
     assert three.mean_mm > 0.6
     assert three.p95_mm > 1.2
     assert five.mean_mm > 0.1
@@ -53,7 +53,7 @@ def test_three_dof_with_the_pivot_between_the_condyles(default_human):
 
 
 def test_corpus_envelope_is_in_the_human_ranges(default_human):
-    """Posselt's envelope as the capture sees it: the corpus's chin points (DESIGN §7)."""
+    """Posselt's envelope as the capture sees it: the corpus's chin points (docs/design-notes.md#synthetic-subject)."""
     s = default_human
     chin0 = s.landmarks["chin"]
     d = transform_points(s.corpus_poses, chin0) - chin0

@@ -1,8 +1,8 @@
-"""The synthetic subject's TMJ model and motion repertoire (DESIGN §3, §7).
+"""The synthetic subject's TMJ model and motion repertoire (docs/conventions.md, docs/design-notes.md#synthetic-subject).
 
 Every figure is measured from the model's own output geometry (posed
 landmarks, condyle centres, controls) and compared with the anatomical
-ranges of DESIGN §7; nothing is compared with a stored output.
+ranges of docs/design-notes.md#synthetic-subject; nothing is compared with a stored output.
 """
 
 from __future__ import annotations

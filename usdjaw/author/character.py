@@ -1,6 +1,6 @@
 """The character asset: a UsdSkel skeleton, the rigidly bound skull and mandible, and the JawRig.
 
-Layout (DESIGN §5), all in skull space, mm::
+Layout (docs/usd-layout.md#character-layout), all in skull space, mm::
 
     /Character                SkelRoot, kind = component, the defaultPrim
         Skeleton              joints ["skull", "skull/jaw"]; rest = bind = [I, C]

@@ -1,6 +1,6 @@
 """numpy <-> Gf / Vt conversions: the one place where the matrix convention flips.
 
-usdjaw's numpy matrices are column-vector (``p' = M @ [p, 1]``, DESIGN §3);
+usdjaw's numpy matrices are column-vector (``p' = M @ [p, 1]``, docs/conventions.md#matrices);
 Gf matrices are row-vector (``p' = [p, 1] * M``), so a Gf matrix is the numpy
 matrix transposed. :func:`gf_matrix` and :func:`numpy_matrix` (and their
 array forms) are the only functions that transpose; everything else in

@@ -1,4 +1,4 @@
-"""Stages and layers as usdjaw writes and reads them (DESIGN §3, §5).
+"""Stages and layers as usdjaw writes and reads them (docs/usd-layout.md#layer-metadata).
 
 Every layer usdjaw writes is built in memory and exported once, atomically:
 millimetres (``metersPerUnit = 0.001``), ``upAxis = "Y"``, a ``defaultPrim``,
@@ -41,7 +41,7 @@ __all__ = [
 #: Linear unit of every layer usdjaw writes: millimetres.
 METERS_PER_UNIT = 0.001
 
-#: Skull space is +Y up (DESIGN §3).
+#: Skull space is +Y up (docs/conventions.md#skull-space).
 UP_AXIS = UsdGeom.Tokens.y
 
 #: Time codes (frames) per second when the source does not say.

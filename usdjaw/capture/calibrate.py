@@ -1,4 +1,4 @@
-"""Multi-camera calibration from ChArUco board views (DESIGN §8).
+"""Multi-camera calibration from ChArUco board views (docs/design-notes.md#camera-calibration).
 
 1. ChArUco corners per image (``cv2.aruco.CharucoDetector``).
 2. Intrinsics per camera (``cv2.calibrateCamera``; radial k1, k2; p1, p2, k3 fixed at 0).

@@ -1,4 +1,4 @@
-"""The image folder of a capture: ``DIR/<camera>/<frame:06d>.png``, 8-bit grey (DESIGN §8)."""
+"""The image folder of a capture: ``DIR/<camera>/<frame:06d>.png``, 8-bit grey (docs/file-formats.md#capture-images)."""
 
 from __future__ import annotations
 

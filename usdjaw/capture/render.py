@@ -9,7 +9,7 @@ the face-to-image homography (``cv2.warpPerspective``) into a supersampled
 image; back faces are culled and faces are painted far to near, so cubes hide
 each other. The image is then box-filtered down (anti-aliasing), distorted
 with the camera's lens model, defocused, vignetted and given sensor noise.
-This is the capture tests' ground truth (DESIGN §8).
+This is the capture tests' ground truth (docs/design-notes.md#synthetic-renderer).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ CALIBRATION_FILES = {"board": "board.json", "truth": "calib_truth.npz", "cameras
 
 
 def image_path(root: os.PathLike | str, camera: str, frame: int) -> Path:
-    """``DIR/<camera>/<frame:06d>.png`` (DESIGN §8)."""
+    """``DIR/<camera>/<frame:06d>.png`` (docs/file-formats.md#capture-images)."""
     return Path(root) / camera / f"{int(frame):06d}.png"
 
 
@@ -394,7 +394,7 @@ def render_sequence(
     force: bool = False,
     progress: Progress | None = None,
 ) -> dict[str, Path]:
-    """Render a jaw sequence and write cameras, cubes, images and ground truth (DESIGN §8).
+    """Render a jaw sequence and write cameras, cubes, images and ground truth (docs/file-formats.md#rendered-session).
 
     Parameters
     ----------
@@ -418,7 +418,7 @@ def render_sequence(
 
     Notes
     -----
-    ``truth.npz`` is a corpus (DESIGN §4): ``poses`` = world jaw poses,
+    ``truth.npz`` is a corpus (docs/file-formats.md#corpus-npz): ``poses`` = world jaw poses,
     ``skull`` = world skull poses, ``times``; plus ``cube_poses`` (F, C, 4, 4)
     world cube poses and ``cube_names``.
     """

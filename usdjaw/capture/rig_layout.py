@@ -1,4 +1,4 @@
-"""Camera rig and marker-cube layout: the data model and JSON files of DESIGN §8.
+"""Camera rig and marker-cube layout: the data model and JSON files of docs/file-formats.md#capture-files.
 
 Cameras follow OpenCV: ``x_cam = R x_world + t``, pixels from ``K`` and the
 distortion ``dist``; world lengths are millimetres. A marker cube carries one
@@ -301,16 +301,16 @@ def _read_json(path: os.PathLike | str, what: str):
     except FileNotFoundError:
         raise CaptureError(f"{path}: {what} file not found; check the path") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CaptureError(f"{path}: cannot read {what} JSON ({exc}); write it as DESIGN §8 describes") from None
+        raise CaptureError(f"{path}: cannot read {what} JSON ({exc}); write it as docs/file-formats.md#capture-files describes") from None
 
 
 def save_cameras(path: os.PathLike | str, cameras: list[Camera], force: bool = False) -> Path:
-    """Write a cameras JSON (DESIGN §8), atomically."""
+    """Write a cameras JSON (docs/file-formats.md#cameras-json), atomically."""
     return _write_json(path, [c.to_json() for c in cameras], force)
 
 
 def load_cameras(path: os.PathLike | str) -> list[Camera]:
-    """Read and check a cameras JSON (DESIGN §8).
+    """Read and check a cameras JSON (docs/file-formats.md#cameras-json).
 
     Raises
     ------
@@ -345,12 +345,12 @@ def load_cameras(path: os.PathLike | str) -> list[Camera]:
 
 
 def save_cubes(path: os.PathLike | str, layout: CubeLayout, force: bool = False) -> Path:
-    """Write a marker-cube JSON (DESIGN §8), atomically."""
+    """Write a marker-cube JSON (docs/file-formats.md#marker-cubes-json), atomically."""
     return _write_json(path, layout.to_json(), force)
 
 
 def load_cubes(path: os.PathLike | str) -> CubeLayout:
-    """Read and check a marker-cube JSON (DESIGN §8).
+    """Read and check a marker-cube JSON (docs/file-formats.md#marker-cubes-json).
 
     Raises
     ------

@@ -1,4 +1,4 @@
-"""A synthetic capture session end to end: film jaw poses, calibrate the rig, track the cubes (DESIGN §8).
+"""A synthetic capture session end to end: film jaw poses, calibrate the rig, track the cubes (docs/design-notes.md#capture).
 
 The pieces are :mod:`usdjaw.capture.render`, :mod:`usdjaw.capture.calibrate`
 and :mod:`usdjaw.capture.track`; this module strings them together the way

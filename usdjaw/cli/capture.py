@@ -20,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(
         prog="usdjaw capture",
-        description="Capture (paper §4, DESIGN §8): render a synthetic session, calibrate cameras from ChArUco "
+        description="Capture (paper §4, docs/design-notes.md#capture): render a synthetic session, calibrate cameras from ChArUco "
         "views, track marker cubes into a jaw corpus.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         "track",
         help="track marker cubes into a jaw corpus",
         description="ArUco tags, per-cube multi-view pose (Ceres), photometric refinement, bone poses via offsets "
-        "at the neutral frame, J = S^-1 J_world. Writes a corpus (DESIGN §4: world jaw poses + skull) and a "
+        "at the neutral frame, J = S^-1 J_world. Writes a corpus (docs/file-formats.md#tracking-outputs: world jaw poses + skull) and a "
         "per-frame quality CSV. Frames where a bone is not seen are left out and reported.",
     )
     t.add_argument("images", type=Path, help="folder of <camera>/<frame:06d>.png")

@@ -1,4 +1,4 @@
-"""Files: the interchange formats of DESIGN §4, read with validation, written atomically."""
+"""Files: the interchange formats of docs/file-formats.md, read with validation, written atomically."""
 
 from usdjaw.io.atomic import atomic_outputs, check_outputs
 from usdjaw.io.corpus import Corpus, load_corpus, save_corpus

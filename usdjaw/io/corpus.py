@@ -19,7 +19,7 @@ __all__ = ["Corpus", "load_corpus", "save_corpus", "check_pose_stack", "file_sha
 
 @dataclass
 class Corpus:
-    """Jaw poses relative to the skull (DESIGN §3).
+    """Jaw poses relative to the skull (docs/conventions.md#jaw-poses).
 
     Attributes
     ----------

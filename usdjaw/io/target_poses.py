@@ -1,4 +1,4 @@
-"""Target poses for retargeting (DESIGN §4): a new character's few extremal poses, JSON.
+"""Target poses for retargeting (docs/file-formats.md#target-poses-json): a new character's few extremal poses, JSON.
 
 ``{"units": "mm", "landmarks": {...} (optional), "poses": [{"name", "chin",
 "transform" (optional), "landmarks": {"neutral", "posed"} (optional),

@@ -1,4 +1,4 @@
-"""Fit of Posselt's envelope of motion to captured chin points (paper §3.4, DESIGN §6).
+"""Fit of Posselt's envelope of motion to captured chin points (paper §3.4, docs/design-notes.md#envelope-fit).
 
 How, and why
 ------------

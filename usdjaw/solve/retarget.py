@@ -75,7 +75,7 @@ __all__ = [
     "retarget_rig",
 ]
 
-#: Unit-cube coordinates of the named extremal poses (DESIGN §3); ``left`` and
+#: Unit-cube coordinates of the named extremal poses (docs/conventions.md#unit-cube-sliders); ``left`` and
 #: ``right`` take their ``sz`` from the reference envelope (:func:`extremal_sliders`).
 EXTREMAL_SLIDERS = {
     "back": (0.5, 0.0, 0.0),

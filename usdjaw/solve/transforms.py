@@ -3,7 +3,7 @@
 Rotations themselves (axis angles, Euler XYZ, quaternions) are in
 :mod:`usdjaw.solve.rotations`.
 
-Conventions (DESIGN §3): 4x4 float64 matrices, column vectors,
+Conventions (docs/conventions.md#matrices): 4x4 float64 matrices, column vectors,
 ``p' = J @ [p, 1]``; rig parameters ``Theta = [phi_x, phi_y, phi_z, t_x, t_y,
 t_z]`` in radians and millimetres with ``J = C Rx Ry Rz T(t) C^-1``.
 Every function accepts a single matrix or a stack ``(..., 4, 4)``.

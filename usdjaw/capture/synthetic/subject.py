@@ -1,6 +1,6 @@
 """A whole synthetic subject: corpus, held-out take, landmarks, meshes, extremal poses.
 
-The files it writes are the formats of DESIGN §4, so everything downstream
+The files it writes are the formats of docs/file-formats.md#synthetic-subject-folder, so everything downstream
 reads them exactly as it would read a real capture.
 """
 
