@@ -1,6 +1,6 @@
 """Procedural mandible and skull meshes for the synthetic subject.
 
-The synthetic subject (DESIGN.md section 7) needs bone meshes that look like a
+The synthetic subject (docs/design-notes.md#synthetic-subject) needs bone meshes that look like a
 mandible and a skull, built from nothing but the three neutral landmarks of
 section 4: the two condyle centres and the reference point ``chin`` (the
 labial foot of the lower incisor crowns). Every measurement is derived from
