@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike
 
 from usdjaw._version import __version__
 from usdjaw.progress import Progress
+from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
 from usdjaw.solve.envelope_fit import fit_envelope
@@ -45,6 +46,7 @@ def sample_envelope(envelope: Envelope, n: int, rng: np.random.Generator) -> np.
     return np.concatenate(out)[:n]
 
 
+@deterministic_blas
 def fit_empirical_rig(
     poses: ArrayLike,
     landmarks: dict[str, np.ndarray],

@@ -60,6 +60,7 @@ from numpy.typing import ArrayLike
 
 from usdjaw.errors import FitError
 from usdjaw.progress import Progress, as_progress
+from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.envelope import MIN_INTERVALS, Envelope
 from usdjaw.solve.envelope_contain import CONTAIN_TOL_MM, check_one_to_one, inflate
 from usdjaw.solve.envelope_shield import ShieldModel, cylindrical, extremal_points
@@ -75,6 +76,7 @@ SHEETS = 5
 _MIN_SPREAD = 0.04  # thinnest / widest principal spread of a cloud that still spans a volume
 
 
+@deterministic_blas
 def fit_envelope(
     chin_points: ArrayLike,
     frame: ArrayLike,

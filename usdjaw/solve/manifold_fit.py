@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 
 from usdjaw.errors import FitError
 from usdjaw.progress import Progress
+from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.ceres import run_solver
 from usdjaw.solve.manifold_rbf import (
     RBFManifold,
@@ -385,6 +386,7 @@ def regression_cost(
     return float(np.einsum("fi,fi->", res, res))
 
 
+@deterministic_blas
 def fit_manifold(
     points: ArrayLike,
     params: ArrayLike,

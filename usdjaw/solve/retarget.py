@@ -47,6 +47,7 @@ import numpy as np
 from usdjaw._version import __version__
 from usdjaw.errors import FitError
 from usdjaw.progress import Progress
+from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
 from usdjaw.solve.envelope_deform import deform_envelope, transform_envelope
@@ -190,6 +191,7 @@ def _check_poses(poses: list[TargetPose], sliders: np.ndarray, reference: np.nda
         )
 
 
+@deterministic_blas
 def retarget_rig(
     rig: EmpiricalJawRig,
     poses: list[TargetPose],

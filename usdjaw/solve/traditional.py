@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 
 from usdjaw.errors import FitError
 from usdjaw.progress import Progress
+from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.ceres import OriginPrior, run_solver
 from usdjaw.solve.frame import frame_with_origin
 from usdjaw.solve.rotations import matrix_and_derivatives_from_euler_xyz
@@ -283,6 +284,7 @@ def _initial_params(local: np.ndarray, dofs: tuple[int, ...]) -> np.ndarray:
     return out
 
 
+@deterministic_blas
 def fit_traditional(
     poses: ArrayLike,
     frame: ArrayLike,
@@ -384,6 +386,7 @@ def _solve_origin(
     return summary.BriefReport(), int(summary.num_successful_steps + summary.num_unsuccessful_steps)
 
 
+@deterministic_blas
 def fit_rig_params(poses: ArrayLike, frame: ArrayLike, rig: str, **kwargs) -> TraditionalFit:
     """Best per-frame parameters of a rig whose frame (origin included) is fixed.
 
