@@ -134,3 +134,19 @@ def test_temporaries_of_running_processes_are_left_alone(tmp_path):
     with atomic_outputs([tmp_path / "a.txt"]) as (t,):
         assert leftovers(tmp_path) == []  # ours: this process is alive
         assert t.exists()
+
+
+def test_clean_command_removes_dead_leftovers_only(tmp_path):
+    from usdjaw.cli.clean import main
+
+    (tmp_path / "sub").mkdir()
+    dead = tmp_path / "sub" / ".rig.usda.usdjaw-tmp-999999999-abcd1234.usda"
+    dead.write_text("half")
+    alive = tmp_path / f".a.csv.usdjaw-tmp-{os.getpid()}-abcd1234.csv"
+    alive.write_text("being written")
+    assert main([str(tmp_path), "--recursive", "--dry-run"]) == 0 and dead.exists()
+    assert main([str(tmp_path), "--recursive"]) == 0
+    assert not dead.exists() and alive.exists()
+    r = subprocess.run([sys.executable, "-m", "usdjaw.cli.main", "clean", str(tmp_path / "nope")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "not a folder" in r.stderr

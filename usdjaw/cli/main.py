@@ -21,6 +21,7 @@ COMMANDS = {
     "retarget": ("usdjaw.cli.retarget", "adapt a rig to a new character from a few extremal poses (new character layer)"),
     "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
     "validate": ("usdjaw.cli.validate", "check a USD file: UsdValidation plus the JawRig rules; exit 1 on errors"),
+    "clean": ("usdjaw.cli.clean", "remove temporary files that killed runs left in output folders"),
     "plugin-path": ("usdjaw.cli.plugin_path", "print what to put in PXR_PLUGINPATH_NAME for usdview and DCCs"),
 }
 
