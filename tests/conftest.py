@@ -16,6 +16,32 @@ from usdjaw.capture.synthetic.subject import make_subject, write_subject
 #: Corpus length used by most tests: long enough to cover the envelope, short enough to be quick.
 TEST_FRAMES = 3000
 
+#: Tests (node-id prefixes) that take more than ~5 s on 2 cores, with what they cost on a quiet
+#: machine. ``-m "not slow"`` leaves them out for inner loops; CI runs everything. Whole modules
+#: that are slow by nature (test_faults, test_determinism, ...) mark themselves with ``pytestmark``.
+SLOW_TESTS = {
+    "tests/test_capture_calibrate.py": "24 s for the calibration fixture the module shares",
+    "tests/test_demo.py::test_demo_with_capture_in_process": "16 s",
+    "tests/test_demo.py::test_demo_with_capture_subprocess": "13 s",
+    "tests/test_examples.py::test_capture_session": "15 s",
+    "tests/test_examples.py::test_retarget_creature": "8 s",
+    "tests/test_report.py::test_report_retarget_in_process_and_subprocess": "12 s",
+    "tests/test_retarget_cli.py::test_in_process_reduced_standalone_rig": "11 s",
+    "tests/test_retarget_cli.py::test_cli_writes_a_character_layer_that_bakes": "8.5 s",
+    "tests/test_retarget.py::test_human_to_human_full_beats_reduced_on_the_targets_take": "10.6 s",
+    "tests/test_retarget.py::test_full_adaptation_tolerates_annotation_noise": "5 s",
+    "tests/test_retarget.py::test_human_to_creature_poses_are_rigid_finite_and_inside": "5 s",
+    "tests/test_empirical.py::test_held_out_take_accuracy": "8 s a subject",
+    "tests/test_capture_track.py::test_ctrl_c_stops_the_workers_and_writes_nothing": "5 s",
+    "tests/test_blender.py": "Blender in its own process",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if any(item.nodeid.startswith(prefix) for prefix in SLOW_TESTS):
+            item.add_marker(pytest.mark.slow)
+
 
 @functools.lru_cache(maxsize=None)
 def cached_subject(name: str = "human_a", frames: int = TEST_FRAMES, seed: int = 0, noise: bool = True):

@@ -422,6 +422,25 @@ def test_a_full_disk_is_a_clear_error(base, tmp_path, small_disk):
     assert sorted(p.name for p in small_disk.iterdir()) == ["old.usda"] and _snapshot(base) == before
 
 
+@pytest.fixture
+def medium_disk(tmp_path):
+    where = tmp_path / "disk2"
+    if os.geteuid() != 0 or not _mount_tmpfs(where, "2m"):
+        pytest.skip("needs root to mount a small tmpfs")
+    yield where
+    subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+def test_a_disk_that_fills_while_writing_is_a_clear_error(base, tmp_path, medium_disk):
+    # More than the up-front free-space floor, less than the output needs: the write itself fails.
+    sliders = tmp_path / "long.csv"
+    sliders.write_text("frame,sx,sy,sz\n" + "".join(f"{f},0.5,{(f % 100) / 100},0.25\n" for f in range(40000)))
+    r = _run(["pose", str(base / "rig.usda"), "--sliders", str(sliders), "-o", str(medium_disk / "out.csv")], tmp_path)
+    assert r.returncode == 1 and not _NOISE.search(r.stderr), r.stderr
+    assert re.search(r"out\.csv.*space", r.stderr), r.stderr
+    assert list(medium_disk.iterdir()) == []
+
+
 def test_a_read_only_folder_is_a_clear_error(base, tmp_path, small_disk):
     subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
     r = _run(["pose", str(base / "rig.usda"), "--sliders", str(base / "sliders.csv"), "-o",

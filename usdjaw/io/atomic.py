@@ -104,6 +104,10 @@ def check_outputs(paths: Sequence[os.PathLike | str], force: bool,
             raise OutputError(f"{p}: {folder} is a file, not a folder; choose an output path in a folder")
         if not os.access(folder, os.W_OK | os.X_OK):
             raise OutputError(f"{p}: the folder {folder} is not writable; choose another output path")
+        free = _free_bytes(folder)
+        if free is not None and free < MIN_FREE_BYTES:
+            raise OutputError(f"{p}: only {free // 1024} KiB free on the device of {folder}; free some space "
+                              "or write elsewhere")
     if not force:
         existing = [str(p) for p in out if os.path.lexists(p)]
         if existing:
@@ -111,6 +115,18 @@ def check_outputs(paths: Sequence[os.PathLike | str], force: bool,
                 f"output exists: {', '.join(existing)}; pass --force to overwrite, or choose another path"
             )
     return out
+
+
+#: Refuse to start work when an output's device has less free space than this.
+MIN_FREE_BYTES = 1 << 20
+
+
+def _free_bytes(folder: Path) -> int | None:
+    try:
+        st = os.statvfs(folder)
+    except (OSError, AttributeError):  # not knowable (e.g. Windows): the write will tell
+        return None
+    return st.f_bavail * st.f_frsize
 
 
 def _existing_ancestor(folder: Path) -> Path:
@@ -267,9 +283,11 @@ def atomic_outputs(paths: Sequence[os.PathLike | str], force: bool = False,
             if isinstance(exc, UsdjawError):
                 raise
             bad = next((t for t in temps if exc.filename and _same_file(Path(exc.filename), t)), None)
-            if bad is None:
-                raise
-            raise _output_error(finals[temps.index(bad)], exc) from None
+            if bad is not None:
+                raise _output_error(finals[temps.index(bad)], exc) from None
+            if exc.errno in _DISK_ERRNOS and not exc.filename:  # a write() without a file name: ours
+                raise _output_error(finals[0] if len(finals) == 1 else finals[0].parent, exc) from None
+            raise
         unit = _unit.get()
         if unit is not None:
             unit.add(temps, finals, force)
@@ -282,8 +300,11 @@ def atomic_outputs(paths: Sequence[os.PathLike | str], force: bool = False,
                 temp.unlink()
 
 
+_DISK_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO}
+
+
 def _output_error(final: Path, exc: OSError) -> OutputError:
-    if exc.errno == errno.ENOSPC:
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
         return OutputError(f"{final}: no space left on the device; free some space or write elsewhere")
     if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
         return OutputError(f"{final}: cannot write there ({exc.strerror}); choose another output path")
