@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("corpus", type=Path, nargs="?", help="corpus .npz the rigs are fitted on (not with --retarget)")
     parser.add_argument("--retarget", type=Path, metavar="RIG", help="reference rig (.usda) to adapt to the target")
     parser.add_argument("--poses", type=Path, help="target poses JSON (with --retarget)")
+    parser.add_argument("--prim", help="JawRig prim path when the --retarget rig file holds several")
     parser.add_argument("--preset", choices=tuple(RETARGET_PRESETS),
                         help="retarget weights of paper §6.2 (with --retarget; default human)")
     parser.add_argument("--landmarks", type=Path, required=True)
@@ -72,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_retarget(args: argparse.Namespace) -> int:
     result = retarget_report_files(args.retarget, args.poses, args.test, args.landmarks, args.mesh, args.out,
-                                   preset=args.preset, n_centers=args.centers, force=args.force,
+                                   preset=args.preset, n_centers=args.centers, prim=args.prim, force=args.force,
                                    progress=terminal_progress(args.quiet))
     if not args.quiet:
         print("\n".join(retarget_table(result.details)))

@@ -155,7 +155,8 @@ def write_retarget_report(out: Path, results: dict, take, landmarks, vertices, t
 
 def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, landmarks_path: Path,
                           mesh_path: Path, out: Path, *, preset: str = "human", n_centers: int | None = None,
-                          force: bool = False, progress: Progress | None = None) -> ReportRun:
+                          prim: str | None = None, force: bool = False, progress: Progress | None = None
+                          ) -> ReportRun:
     """Adapt a USD rig to a target's poses (each of :data:`RETARGET_MODES`) and write the retargeting report.
 
     Parameters
@@ -181,7 +182,7 @@ def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, lan
 
     written = [out / name for name in RETARGET_FILES]
     check_outputs(written, force)
-    reference = load_rig(rig_path)
+    reference = load_rig(rig_path, prim)
     target = load_target_poses(poses_path)
     take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path)
     # The target's neutral frame: the poses file's own landmarks (as `usdjaw retarget` uses), else --landmarks.

@@ -38,7 +38,7 @@ def retarget_weights(preset: str = "human", **overrides: float | None) -> Retarg
 
 def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str = "full", preset: str = "human",
                   lambdas: dict[str, float | None] | None = None, character: Path | None = None,
-                  force: bool = False, progress: Progress | None = None) -> RetargetRun:
+                  prim: str | None = None, force: bool = False, progress: Progress | None = None) -> RetargetRun:
     """Adapt the JawRig in ``rig_path`` to the target poses and write a new character layer.
 
     Parameters
@@ -56,6 +56,8 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
         Weights that replace the preset's (name -> value; None keeps the preset's).
     character : Path, optional
         Target character (USD asset or mandible mesh); a standalone rig without it.
+    prim : str, optional
+        The reference JawRig's prim path when ``rig_path`` holds several.
     force : bool
     progress : Progress, optional
 
@@ -70,7 +72,7 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
 
     check_outputs([output], force, inputs=[rig_path, poses_path, character], suffixes=USD_SUFFIXES)
     weights = retarget_weights(preset, **(lambdas or {}))
-    reference = load_rig(rig_path)
+    reference = load_rig(rig_path, prim)
     target = load_target_poses(poses_path)
     meshes = read_character_meshes(character) if character else None
     result = retarget_rig(reference, target.poses, landmarks=target.landmarks, mode=mode, weights=weights,
