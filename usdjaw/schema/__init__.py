@@ -13,8 +13,6 @@ opened, a prim defined): a plugin registered after that is silently ignored.
 
 from __future__ import annotations
 
-import importlib.abc
-import importlib.util
 import sys
 from pathlib import Path
 
@@ -57,10 +55,10 @@ def register_plugin() -> None:
     Plug.Registry().RegisterPlugins(plugin_path())
 
 
-class _RegisteringLoader(importlib.abc.Loader):
-    """Runs the real loader of ``pxr.Usd``, then registers the plugin."""
+class _RegisteringLoader:
+    """Runs the real loader of ``pxr.Usd``, then registers the plugin (the loader protocol, duck-typed)."""
 
-    def __init__(self, inner: importlib.abc.Loader):
+    def __init__(self, inner):
         self._inner = inner
 
     def create_module(self, spec):
@@ -71,12 +69,14 @@ class _RegisteringLoader(importlib.abc.Loader):
         register_plugin()
 
 
-class _UsdImportHook(importlib.abc.MetaPathFinder):
-    """Finds ``pxr.Usd`` through the other finders and wraps its loader (once)."""
+class _UsdImportHook:
+    """Finds ``pxr.Usd`` through the other finders and wraps its loader (once; a meta path finder)."""
 
     def find_spec(self, name, path, target=None):
         if name != "pxr.Usd":
             return None
+        import importlib.util  # here, not at import: it costs ~10 ms that usdjaw.solve need not pay
+
         _remove_hook()
         spec = importlib.util.find_spec(name)
         if spec is None or spec.loader is None:
