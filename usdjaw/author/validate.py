@@ -8,11 +8,14 @@ generic validator can know (rule names ``usdjaw:<rule>``):
 
 ========================  =====================================================
 ``usdjaw:schemaVersion``  ``jaw:schemaVersion`` is one this usdjaw reads
+``usdjaw:authored``       every data attribute the rig poses with is authored
+``usdjaw:types``          ... with the schema's type (a hand edit cannot retype it)
 ``usdjaw:finite``         no NaN or infinite value in the rig's arrays
 ``usdjaw:sizes``          sheets of ``(ny+1)(nx+1)`` points, N sigmas, 6N weights
-``usdjaw:sigmas``         RBF widths are positive
-``usdjaw:sheets``         the sheets' last rows are all the bottom point B
+``usdjaw:sigmas``         RBF widths above a thousandth of the jaw's reach
+``usdjaw:sheets``         the sheets' last rows are all the bottom point B, and they form an envelope
 ``usdjaw:frame``          ``jaw:frame`` is rigid
+``usdjaw:poses``          the rig poses a 5^3 lattice of sliders finitely and rigidly
 ``usdjaw:controlMode``    ``jaw:controlMode`` is ``sliders`` or ``chin``
 ``usdjaw:skeleton``       ``jaw:skeleton``, when authored, targets one Skeleton
 ``usdjaw:joint``          ``jaw:joint`` is one of its joints, rest transform = ``jaw:frame``

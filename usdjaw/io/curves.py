@@ -55,7 +55,7 @@ def read_curves(path: os.PathLike | str, kind: str, contiguous: bool = False) ->
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise CurveError(f"{path}: track file not found") from None
+        raise CurveError(f"{path}: curves file not found") from None
     except UnicodeDecodeError:
         raise CurveError(f"{path}: not a text CSV file") from None
     rows = list(csv.reader(text.splitlines()))
@@ -82,7 +82,7 @@ def read_curves(path: os.PathLike | str, kind: str, contiguous: bool = False) ->
         frames.append(numbers[0])
         values.append(numbers[1:])
     if not frames:
-        raise CurveError(f"{path}: the track has no rows")
+        raise CurveError(f"{path}: the curves file has no rows")
     frames_arr = np.asarray(frames)
     if np.any(np.diff(frames_arr) <= 0):
         line = int(np.flatnonzero(np.diff(frames_arr) <= 0)[0]) + 3

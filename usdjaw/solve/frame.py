@@ -66,7 +66,7 @@ def axes_from_x_and_hint(x: np.ndarray, hint: ArrayLike, along: str = "z") -> tu
     the third axis completes a right-handed frame (``y = z × x`` or
     ``z = x × y``). The jaw frame of :func:`jaw_axes` takes the direction to
     the reference point as the z hint; the synthetic subject's modelling
-    frame (:mod:`usdjaw.capture.synthetic.bone_frame`) takes skull-up as the
+    frame (:mod:`usdjaw.capture.synthetic.bone_anatomy`) takes skull-up as the
     y hint. The two differ by a rotation about x, so each keeps its hint.
 
     Parameters

@@ -1,4 +1,4 @@
-"""Fitting the RBF manifold (paper §4.2, Eq. 9): linear weights for given centres
+"""Fitting the RBF manifold (paper §5.1, Eq. 9): linear weights for given centres
 and widths, and the joint refinement of the widths with pyceres.
 
 See :mod:`usdjaw.solve.manifold` for the formulation.

@@ -1,4 +1,4 @@
-"""Evaluating the RBF manifold of paper Eq. 8: :class:`RBFManifold` and its speed paths.
+"""Evaluating the RBF manifold of paper Eq. 3: :class:`RBFManifold` and its speed paths.
 
 Normalised Gaussian kernels over the centres, the exponents as one matrix
 product of a few features, chunked and threaded evaluation, single queries
