@@ -20,6 +20,7 @@ from usdjaw.io.atomic import atomic_outputs, check_outputs
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.landmarks import load_landmarks
 from usdjaw.io.mesh import load_mesh_vertices
+from usdjaw.io.units import check_corpus_matches_landmarks, check_mesh_matches_landmarks
 from usdjaw.progress import Progress
 from usdjaw.solve.bijectivity import bijectivity_measure
 from usdjaw.solve.empirical_fit import fit_empirical_rig
@@ -94,8 +95,14 @@ def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False)
 
 
 def _load_measure(take_path: Path, landmarks_path: Path, mesh_path: Path):
-    """What a report measures with: the take (Corpus), the landmarks and the mandible's vertices (N, 3)."""
-    return load_corpus(take_path), load_landmarks(landmarks_path), load_mesh_vertices(mesh_path)
+    """What a report measures with: the take (Corpus), the landmarks and the mandible's vertices (N, 3).
+
+    The three are cross-checked for units before any fit starts.
+    """
+    take, landmarks, vertices = load_corpus(take_path), load_landmarks(landmarks_path), load_mesh_vertices(mesh_path)
+    check_corpus_matches_landmarks(take.poses, take.source, landmarks, str(landmarks_path))
+    check_mesh_matches_landmarks(vertices, str(mesh_path), landmarks, str(landmarks_path))
+    return take, landmarks, vertices
 
 
 def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_path: Path, out: Path, *,
@@ -114,9 +121,10 @@ def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_
     progress : Progress, optional
     """
     written = [out / name for name in REPORT_FILES]
-    check_outputs(written, force)
+    check_outputs(written, force, inputs=[corpus_path, take_path, landmarks_path, mesh_path])
     corpus = load_corpus(corpus_path)
     take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path)
+    check_corpus_matches_landmarks(corpus.poses, corpus.source, landmarks, str(landmarks_path))
     rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
     return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force), written)
 
@@ -181,7 +189,7 @@ def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, lan
     from usdjaw.solve.retarget import retarget_rig
 
     written = [out / name for name in RETARGET_FILES]
-    check_outputs(written, force)
+    check_outputs(written, force, inputs=[rig_path, poses_path, take_path, landmarks_path, mesh_path])
     reference = load_rig(rig_path, prim)
     target = load_target_poses(poses_path)
     take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path)
