@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from usdjaw.errors import LandmarkError
 from usdjaw.solve.frame import jaw_axes
+from usdjaw.solve.landmarks import Landmarks
 
-__all__ = ["LANDMARK_KEYS", "UNITS_TO_MM", "load_landmarks", "save_landmarks", "check_landmarks", "check_point",
-           "likely_units"]
+__all__ = ["LANDMARK_KEYS", "UNITS_TO_MM", "Landmarks", "load_landmarks", "save_landmarks", "check_landmarks",
+           "check_point", "likely_units"]
 
 LANDMARK_KEYS = ("condyle_left", "condyle_right", "chin")
 
@@ -20,8 +23,8 @@ LANDMARK_KEYS = ("condyle_left", "condyle_right", "chin")
 UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 
-def check_landmarks(data: object, source: str) -> dict[str, np.ndarray]:
-    """Validate a landmarks mapping; return points in millimetres.
+def check_landmarks(data: object, source: str) -> Landmarks:
+    """Validate a landmarks mapping (the JSON object); return the points in millimetres as :class:`Landmarks`.
 
     Raises
     ------
@@ -56,7 +59,7 @@ def check_landmarks(data: object, source: str) -> dict[str, np.ndarray]:
             f"{MIN_CONDYLE_WIDTH_MM:g}-{MAX_CONDYLE_WIDTH_MM:g} mm apart (human ~{TYPICAL_CONDYLE_WIDTH_MM:g})"
             + (f"; the values look like {likely}: set \"units\": \"{likely}\"" if likely and likely != units else "")
         )
-    return out
+    return Landmarks(**out)
 
 
 #: Plausible intercondylar distances: small creatures to 3x-scaled ones and more (human ~100 mm).
@@ -92,7 +95,7 @@ def check_point(value: object, source: str, key: str) -> np.ndarray:
 MAX_COORDINATE_MM = 1e4
 
 
-def load_landmarks(path: os.PathLike | str) -> dict[str, np.ndarray]:
+def load_landmarks(path: os.PathLike | str) -> Landmarks:
     """Read and validate a landmarks file; points in millimetres, shape (3,)."""
     path = Path(path)
     if path.is_dir():
@@ -106,8 +109,8 @@ def load_landmarks(path: os.PathLike | str) -> dict[str, np.ndarray]:
     return check_landmarks(data, str(path))
 
 
-def save_landmarks(path: os.PathLike | str, landmarks: dict[str, np.ndarray]) -> None:
-    """Write landmarks (mm) at exactly ``path``."""
+def save_landmarks(path: os.PathLike | str, landmarks: Landmarks | Mapping[str, ArrayLike]) -> None:
+    """Write landmarks (mm), a :class:`Landmarks` or a mapping of the three names, at exactly ``path``."""
     data = {"units": "mm"}
     data.update({k: [float(v) for v in landmarks[k]] for k in LANDMARK_KEYS})
     Path(path).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.errors import InputError
-from usdjaw.io.landmarks import UNITS_TO_MM, check_landmarks
+from usdjaw.io.landmarks import UNITS_TO_MM, Landmarks, check_landmarks
 from usdjaw.solve.procrustes import kabsch
 from usdjaw.solve.retarget import TargetPose
 from usdjaw.solve.transforms import rigidity_error, transform_points
@@ -37,7 +37,7 @@ class TargetPoses:
     """What a poses file holds, in millimetres."""
 
     poses: list[TargetPose]
-    landmarks: dict[str, np.ndarray] | None
+    landmarks: Landmarks | None
     source: str
     sha256: str
 
@@ -153,7 +153,7 @@ def load_target_poses(path: os.PathLike | str) -> TargetPoses:
         if isinstance(marks, dict):
             marks = {"units": units, **{k: v for k, v in marks.items() if k != "units"}}
         landmarks = check_landmarks(marks, f"{path}: landmarks")
-    neutral_chin = None if landmarks is None else landmarks["chin"]
+    neutral_chin = None if landmarks is None else landmarks.chin
     mm = UNITS_TO_MM[units]
     poses = [_pose(entry, i, str(path), mm, neutral_chin) for i, entry in enumerate(data["poses"])]
     return TargetPoses(poses=poses, landmarks=landmarks, source=str(path), sha256=hashlib.sha256(raw).hexdigest())

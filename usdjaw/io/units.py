@@ -13,6 +13,7 @@ import numpy as np
 
 from usdjaw.errors import InputError
 from usdjaw.io.landmarks import likely_units
+from usdjaw.solve.landmarks import check_landmarks as as_landmarks
 
 __all__ = ["check_mesh_matches_landmarks", "check_corpus_matches_landmarks"]
 
@@ -29,8 +30,7 @@ CORPUS_TRANSLATION_TO_JAW = (2e-3, 5.0)
 
 
 def _jaw_length(landmarks) -> float:
-    mid = 0.5 * (landmarks["condyle_left"] + landmarks["condyle_right"])
-    return float(np.linalg.norm(landmarks["chin"] - mid))
+    return as_landmarks(landmarks).reach
 
 
 def check_mesh_matches_landmarks(vertices: np.ndarray, mesh_source: str, landmarks, landmarks_source: str) -> None:

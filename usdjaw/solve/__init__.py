@@ -21,6 +21,7 @@ _EXPORTS = {
     "jaw_axes": "usdjaw.solve.frame",
     "jaw_frame": "usdjaw.solve.frame",
     "kabsch": "usdjaw.solve.procrustes",
+    "Landmarks": "usdjaw.solve.landmarks",
     "procrustes": "usdjaw.solve.procrustes",
     "RIG_DOFS": "usdjaw.solve.traditional",
     "TRADITIONAL_RIGS": "usdjaw.solve.traditional",

@@ -16,7 +16,7 @@ from usdjaw.progress import Progress
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
 from usdjaw.solve.envelope_fit import fit_envelope
-from usdjaw.solve.frame import jaw_frame
+from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.manifold import CENTER_COUNTS, choose_center_count, fit_manifold, uniform_centers
 from usdjaw.solve.traditional import fit_traditional
 from usdjaw.solve.transforms import transform_points
@@ -47,7 +47,7 @@ def sample_envelope(envelope: Envelope, n: int, rng: np.random.Generator) -> np.
 
 def fit_empirical_rig(
     poses: ArrayLike,
-    landmarks: dict[str, np.ndarray],
+    landmarks: Landmarks | dict[str, np.ndarray],
     *,
     resolution: tuple[int, int] = (12, 12),
     n_centers: int | None = None,
@@ -61,7 +61,7 @@ def fit_empirical_rig(
     ----------
     poses : array-like, shape (F, 4, 4)
         Jaw poses relative to the skull.
-    landmarks : dict
+    landmarks : Landmarks or mapping
         ``condyle_left``, ``condyle_right``, ``chin`` (3,) mm, neutral pose.
     resolution : (int, int)
         Envelope grid (ny, nx).
@@ -77,11 +77,10 @@ def fit_empirical_rig(
     -------
     EmpiricalJawRig
     """
-    lm = {k: np.asarray(v, dtype=np.float64) for k, v in landmarks.items()}
-    frame0 = jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"])
-    reach = float(np.linalg.norm(lm["chin"] - frame0[:3, 3]))
-    six = fit_traditional(poses, frame0, "6dof", rotation_scale=reach, progress=progress)
-    chin = transform_points(six.poses, lm["chin"])
+    lm = check_landmarks(landmarks)
+    reach = lm.reach
+    six = fit_traditional(poses, lm.frame.copy(), "6dof", rotation_scale=reach, progress=progress)
+    chin = transform_points(six.poses, lm.chin)
     envelope = fit_envelope(chin, six.frame, resolution, progress=progress)
     rng = np.random.default_rng(seed)
     sample = sample_envelope(envelope, 20000, rng)
@@ -101,5 +100,5 @@ def fit_empirical_rig(
         "envelope_volume_mm3": float(envelope.volume()),
     }
     return EmpiricalJawRig(
-        frame=six.frame, reference_point=lm["chin"], envelope=envelope, manifold=manifold, stats=stats
+        frame=six.frame, reference_point=lm.chin.copy(), envelope=envelope, manifold=manifold, stats=stats
     )

@@ -11,9 +11,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from usdjaw.progress import Progress
-from usdjaw.solve.rigs import EmpiricalRig, FittedRig, get_rig, landmark_frame
+from usdjaw.solve.landmarks import Landmarks, check_landmarks
+from usdjaw.solve.rigs import EmpiricalRig, FittedRig, get_rig
 from usdjaw.solve.traditional import TraditionalFit
-from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+from usdjaw.solve.vertex_error import weighted_vertex_error
 
 __all__ = [
     "ErrorStats",
@@ -45,7 +46,7 @@ def error_stats(errors: ArrayLike) -> ErrorStats:
     return ErrorStats(float(e.mean()), float(np.percentile(e, 95)), float(e.max()))
 
 
-def proxy_mandible_points(landmarks: dict[str, np.ndarray], per_edge: int = 16) -> np.ndarray:
+def proxy_mandible_points(landmarks: Landmarks | dict[str, np.ndarray], per_edge: int = 16) -> np.ndarray:
     """Stand-in for a mandible mesh when none is given: the landmark triangle's edges.
 
     Points along condyle-to-condyle and each condyle-to-chin edge, so the
@@ -55,7 +56,8 @@ def proxy_mandible_points(landmarks: dict[str, np.ndarray], per_edge: int = 16) 
     -------
     points : ndarray, shape (3 * per_edge, 3)
     """
-    left, right, chin = (np.asarray(landmarks[k], float) for k in ("condyle_left", "condyle_right", "chin"))
+    landmarks = check_landmarks(landmarks)
+    left, right, chin = landmarks.condyle_left, landmarks.condyle_right, landmarks.chin
     u = np.linspace(0.0, 1.0, per_edge, endpoint=False)[:, None]
     return np.concatenate([left + u * (right - left), right + u * (chin - right), chin + u * (left - chin)])
 
@@ -77,15 +79,14 @@ class RigEvaluation:
     stats: ErrorStats
 
 
-def _error_points(landmarks: dict[str, np.ndarray], vertices: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
+def _error_points(landmarks: Landmarks, vertices: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
     """The error metric's points (N, 3) (the landmark proxy without a mesh) and their weights (N,)."""
-    frame, _ = landmark_frame(landmarks)
     points = proxy_mandible_points(landmarks) if vertices is None else np.asarray(vertices, float)
-    return points, vertex_weights(points, frame, landmarks["chin"])
+    return points, landmarks.vertex_weights(points)
 
 
 def evaluate_fitted(
-    fitted: FittedRig, poses: ArrayLike, landmarks: dict[str, np.ndarray], vertices: ArrayLike | None = None
+    fitted: FittedRig, poses: ArrayLike, landmarks: Landmarks | dict[str, np.ndarray], vertices: ArrayLike | None = None
 ) -> RigEvaluation:
     """Measure a fitted rig on the corpus ``poses`` (F, 4, 4) it was fitted to (paper §6.1).
 
@@ -93,7 +94,7 @@ def evaluate_fitted(
     ----------
     fitted : FittedRig
     poses : array-like, shape (F, 4, 4)
-    landmarks : dict
+    landmarks : Landmarks or mapping
     vertices : array-like, shape (N, 3), optional
         Mandible vertices at neutral; the landmark proxy when omitted.
 
@@ -101,6 +102,7 @@ def evaluate_fitted(
     -------
     RigEvaluation
     """
+    landmarks = check_landmarks(landmarks)
     fit = fitted.corpus_fit()
     points, weights = _error_points(landmarks, vertices)
     errors = weighted_vertex_error(fit.poses, np.asarray(poses, float), points, weights)
@@ -109,7 +111,7 @@ def evaluate_fitted(
 
 def fit_and_evaluate(
     poses: ArrayLike,
-    landmarks: dict[str, np.ndarray],
+    landmarks: Landmarks | dict[str, np.ndarray],
     rig: str,
     vertices: ArrayLike | None = None,
     progress: Progress | None = None,
@@ -119,7 +121,7 @@ def fit_and_evaluate(
     Parameters
     ----------
     poses : array-like, shape (F, 4, 4)
-    landmarks : dict
+    landmarks : Landmarks or mapping
         ``condyle_left``, ``condyle_right``, ``chin`` (3,) in mm.
     rig : str
         A name of :data:`usdjaw.solve.rigs.RIGS`, e.g. ``"3dof"``.
@@ -132,13 +134,14 @@ def fit_and_evaluate(
     -------
     RigEvaluation
     """
+    landmarks = check_landmarks(landmarks)
     return evaluate_fitted(get_rig(rig).fit(poses, landmarks, progress=progress), poses, landmarks, vertices)
 
 
 def held_out_errors(
     corpus_poses: ArrayLike,
     take_poses: ArrayLike,
-    landmarks: dict[str, np.ndarray],
+    landmarks: Landmarks | dict[str, np.ndarray],
     vertices: ArrayLike,
     rigs: tuple[str, ...] = ("1dof", "3dof", "5dof"),
     empirical=None,
@@ -155,7 +158,7 @@ def held_out_errors(
     corpus_poses : array-like, shape (F, 4, 4)
     take_poses : array-like, shape (T, 4, 4)
         Ground truth of the take.
-    landmarks : dict
+    landmarks : Landmarks or mapping
     vertices : array-like, shape (N, 3)
         Mandible at neutral.
     rigs : tuple of str
@@ -167,6 +170,7 @@ def held_out_errors(
     -------
     errors : dict of name -> ndarray, shape (T,)
     """
+    landmarks = check_landmarks(landmarks)
     take = np.asarray(take_poses, dtype=np.float64)
     v = np.asarray(vertices, dtype=np.float64)
     _, weights = _error_points(landmarks, v)
@@ -176,10 +180,13 @@ def held_out_errors(
     return {name: weighted_vertex_error(rig.reproduce(take), take, v, weights) for name, rig in fitted.items()}
 
 
-def evaluate_empirical(rig, poses: ArrayLike, landmarks: dict[str, np.ndarray], vertices: ArrayLike | None = None) -> RigEvaluation:
+def evaluate_empirical(
+    rig, poses: ArrayLike, landmarks: Landmarks | dict[str, np.ndarray], vertices: ArrayLike | None = None
+) -> RigEvaluation:
     """The empirical rig driven by a corpus's own chin points, as a :class:`RigEvaluation`.
 
     ``fit.params`` are Phi(p_f) and ``fit.poses`` the rig's poses; the cost is
     NaN (see :meth:`FittedEmpiricalRig.corpus_fit`).
     """
+    landmarks = check_landmarks(landmarks)
     return evaluate_fitted(EmpiricalRig.wrap(rig, poses, landmarks), poses, landmarks, vertices)

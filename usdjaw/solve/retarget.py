@@ -50,7 +50,7 @@ from usdjaw.progress import Progress
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
 from usdjaw.solve.envelope_deform import deform_envelope, transform_envelope
-from usdjaw.solve.frame import jaw_axes
+from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.procrustes import procrustes
 from usdjaw.solve.retarget_energy import (  # noqa: F401  BENDING_SCALE and the weights: importable from here as before
     BENDING_SCALE,
@@ -194,7 +194,7 @@ def retarget_rig(
     rig: EmpiricalJawRig,
     poses: list[TargetPose],
     *,
-    landmarks: dict[str, np.ndarray] | None = None,
+    landmarks: Landmarks | dict[str, np.ndarray] | None = None,
     mode: str = "full",
     weights: RetargetWeights | str = "human",
     lattice: tuple[int, int, int] = (9, 9, 9),
@@ -211,7 +211,7 @@ def retarget_rig(
         The reference rig.
     poses : list of TargetPose
         At least :data:`MIN_POSES` extremal poses of the target.
-    landmarks : dict, optional
+    landmarks : Landmarks or mapping, optional
         Target's neutral ``condyle_left``, ``condyle_right``, ``chin`` (mm):
         its jaw frame and reference point. Without them the reference's are
         carried over by ``T_C`` and the envelope.
@@ -245,6 +245,7 @@ def retarget_rig(
         if weights not in RETARGET_PRESETS:
             raise FitError(f"unknown retarget preset {weights!r}; choose one of {', '.join(RETARGET_PRESETS)}")
         weights = RETARGET_PRESETS[weights]
+    landmarks = _target_landmarks(landmarks)
     sliders = _pose_sliders(rig, poses)
     reference = rig.envelope.points(sliders)
     _check_poses(poses, sliders, reference, mode)
@@ -265,7 +266,7 @@ def retarget_rig(
         envelope = deform_envelope(aligned, sliders, target)
         p_new = envelope.points(neutral_s)
     else:
-        p_new = np.asarray(landmarks["chin"], dtype=np.float64)
+        p_new = landmarks.chin.copy()
         envelope = deform_envelope(aligned, np.vstack([sliders, neutral_s]), np.vstack([target, p_new]))
     reach = float(np.linalg.norm(p_new - origin_init))
 
@@ -310,7 +311,17 @@ def retarget_rig(
     )
 
 
-def _target_axes(rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: dict | None) -> tuple[np.ndarray, np.ndarray]:
+def _target_landmarks(landmarks: Landmarks | dict | None) -> Landmarks | None:
+    """The target's landmarks as :class:`Landmarks` (None stays None)."""
+    if landmarks is None:
+        return None
+    try:
+        return check_landmarks(landmarks)
+    except ValueError as exc:
+        raise FitError(f"target landmarks: {exc}") from None
+
+
+def _target_axes(rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: Landmarks | None) -> tuple[np.ndarray, np.ndarray]:
     """Target jaw axes (3, 3) and initial origin (3,): ``o_init = T_C o*`` (paper §5.2).
 
     The axes come from the target's landmarks when given, else the
@@ -320,11 +331,7 @@ def _target_axes(rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: dict | 
     if landmarks is None:
         rotation = alignment[:3, :3] / np.cbrt(np.linalg.det(alignment[:3, :3]))
         return rotation @ rig.frame[:3, :3], origin_init
-    try:
-        axes = jaw_axes(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
-    except (KeyError, ValueError) as exc:
-        raise FitError(f"target landmarks: {exc}") from None
-    return axes, origin_init
+    return landmarks.frame[:3, :3].copy(), origin_init
 
 
 def _pose_errors(rig: EmpiricalJawRig, poses: list[TargetPose], sliders: np.ndarray, reach: float) -> dict:

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 
 from usdjaw.errors import CorpusError, FitError
 from usdjaw.progress import Progress
-from usdjaw.solve.frame import jaw_frame
+from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.traditional import TRADITIONAL_RIGS, TraditionalFit, fit_rig_params, fit_traditional, min_frames
 from usdjaw.solve.transforms import transform_points
 
@@ -40,10 +40,10 @@ __all__ = [
 ]
 
 
-def landmark_frame(landmarks: dict[str, np.ndarray]) -> tuple[np.ndarray, float]:
+def landmark_frame(landmarks: Landmarks | dict[str, np.ndarray]) -> tuple[np.ndarray, float]:
     """The initial jaw frame C(o_init) (4, 4) from the landmarks and the condyle-to-chin reach (mm)."""
-    frame = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
-    return frame, float(np.linalg.norm(landmarks["chin"] - frame[:3, 3]))
+    landmarks = check_landmarks(landmarks)
+    return landmarks.frame.copy(), landmarks.reach
 
 
 @runtime_checkable
@@ -96,7 +96,7 @@ class JawRig(Protocol):
     def fit(
         self,
         poses: ArrayLike,
-        landmarks: dict[str, np.ndarray],
+        landmarks: Landmarks | dict[str, np.ndarray],
         *,
         n_centers: int | None = None,
         progress: Progress | None = None,
@@ -140,7 +140,8 @@ class TraditionalRig:
             )
 
     def fit(self, poses, landmarks, *, n_centers=None, progress=None) -> FittedTraditionalRig:
-        frame, reach = landmark_frame(landmarks)
+        landmarks = check_landmarks(landmarks)
+        frame, reach = landmarks.frame.copy(), landmarks.reach
         fit = fit_traditional(poses, frame, self.name, rotation_scale=reach, progress=progress)
         return FittedTraditionalRig(self.name, fit, reach)
 
@@ -151,8 +152,11 @@ class FittedEmpiricalRig:
 
     model: object
     poses: np.ndarray = field(repr=False)
-    landmarks: dict[str, np.ndarray] = field(repr=False)
+    landmarks: Landmarks = field(repr=False)
     name: str = "empirical"
+
+    def __post_init__(self) -> None:
+        self.landmarks = check_landmarks(self.landmarks)
 
     @property
     def frame(self) -> np.ndarray:
@@ -166,13 +170,12 @@ class FittedEmpiricalRig:
         """
         rig, lm = self.model, self.landmarks
         target = self.poses
-        frame0, _ = landmark_frame(lm)
-        chin = transform_points(target, lm["chin"])
+        chin = transform_points(target, lm.chin)
         rig_poses, _ = rig.pose_from_chin(chin)
         return TraditionalFit(
             rig=self.name,
             frame=rig.frame,
-            origin_init=frame0[:3, 3].copy(),
+            origin_init=lm.condyle_midpoint.copy(),
             params=rig.manifold.params(rig.envelope.project(chin)[0]),
             poses=rig_poses,
             cost=float("nan"),
@@ -182,7 +185,7 @@ class FittedEmpiricalRig:
 
     def reproduce(self, poses: ArrayLike) -> np.ndarray:
         """Poses (F, 4, 4) for the target's chin points; points outside the envelope are projected."""
-        chin = transform_points(np.asarray(poses, dtype=np.float64), self.landmarks["chin"])
+        chin = transform_points(np.asarray(poses, dtype=np.float64), self.landmarks.chin)
         return self.model.pose_from_chin(chin)[0]
 
 
@@ -201,11 +204,12 @@ class EmpiricalRig:
         # Imported here: the traditional rigs need no RBF machinery.
         from usdjaw.solve.empirical_fit import fit_empirical_rig
 
+        landmarks = check_landmarks(landmarks)
         rig = fit_empirical_rig(poses, landmarks, n_centers=n_centers, progress=progress)
         return FittedEmpiricalRig(rig, np.asarray(poses, dtype=np.float64), landmarks)
 
     @staticmethod
-    def wrap(rig, poses: ArrayLike, landmarks: dict[str, np.ndarray]) -> FittedEmpiricalRig:
+    def wrap(rig, poses: ArrayLike, landmarks: Landmarks | dict[str, np.ndarray]) -> FittedEmpiricalRig:
         """An already fitted :class:`EmpiricalJawRig` (e.g. read from USD) as a :class:`FittedRig`."""
         return FittedEmpiricalRig(rig, np.asarray(poses, dtype=np.float64), landmarks)
 

@@ -99,7 +99,7 @@ class _Plan:
         t = np.linspace(0.0, 1.0, _SAMPLES_PER_LEG + 1)
         pts = w[:-1, None] + t[None, :, None] * (w[1:] - w[:-1])[:, None]
         poses = self.model.poses(self.model.from_normalized(pts.reshape(-1, 3)))
-        chin = (poses[:, :3, :3] @ self.model.landmarks()["chin"] + poses[:, :3, 3]).reshape(pts.shape)
+        chin = (poses[:, :3, :3] @ self.model.landmarks().chin + poses[:, :3, 3]).reshape(pts.shape)
         step = np.linalg.norm(np.diff(chin, axis=1), axis=2)
         arc = np.concatenate([np.zeros((len(pts), 1)), np.cumsum(step, axis=1)], axis=1)
         length = arc[:, -1]

@@ -22,6 +22,7 @@ from usdjaw.io.atomic import atomic_outputs
 from usdjaw.io.corpus import save_corpus
 from usdjaw.io.landmarks import save_landmarks
 from usdjaw.io.curves import write_curves
+from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.transforms import transform_points
 
 __all__ = [
@@ -76,13 +77,13 @@ class SyntheticSubject:
     skull: object = field(repr=False)
 
     @property
-    def landmarks(self) -> dict[str, np.ndarray]:
+    def landmarks(self) -> Landmarks:
         return self.model.landmarks()
 
     @property
     def take_chin(self) -> np.ndarray:
         """Chin points of the take, shape (T, 3)."""
-        return transform_points(self.take.poses, self.landmarks["chin"])
+        return transform_points(self.take.poses, self.landmarks.chin)
 
 
 def default_take_frames(frames: int) -> int:
@@ -130,7 +131,7 @@ def make_subject(
     if noise:
         measured = add_measurement_noise(corpus.poses, anatomy, np.random.default_rng([seed, 2]))
     lm = model.landmarks()
-    args = (lm["condyle_left"], lm["condyle_right"], lm["chin"])
+    args = (lm.condyle_left, lm.condyle_right, lm.chin)
     return SyntheticSubject(
         anatomy=anatomy,
         model=model,
@@ -143,7 +144,7 @@ def make_subject(
     )
 
 
-def teeth_landmarks(landmarks: dict[str, np.ndarray]) -> np.ndarray:
+def teeth_landmarks(landmarks: Landmarks | dict[str, np.ndarray]) -> np.ndarray:
     """Three points on the lower teeth an annotator would click: incisors and both first molars.
 
     Returns
@@ -151,8 +152,8 @@ def teeth_landmarks(landmarks: dict[str, np.ndarray]) -> np.ndarray:
     points : ndarray, shape (3, 3)
         Neutral pose, skull space, mm; the first is the reference point.
     """
-    chin, left, right = landmarks["chin"], landmarks["condyle_left"], landmarks["condyle_right"]
-    reach = np.linalg.norm(chin - 0.5 * (left + right))
+    landmarks = check_landmarks(landmarks)
+    chin, left, right, reach = landmarks.chin, landmarks.condyle_left, landmarks.condyle_right, landmarks.reach
     up = np.array([0.0, 0.08 * reach, 0.0])
     return np.array([chin, 0.55 * chin + 0.45 * left + up, 0.55 * chin + 0.45 * right + up])
 
@@ -167,7 +168,7 @@ def _extremal_document(subject: SyntheticSubject) -> dict:
         poses.append(
             {
                 "name": name,
-                "chin": [float(v) for v in transform_points(pose, lm["chin"])],
+                "chin": [float(v) for v in transform_points(pose, lm.chin)],
                 "transform": [[float(v) for v in row] for row in pose],
                 "landmarks": {
                     "neutral": neutral.tolist(),
@@ -178,7 +179,7 @@ def _extremal_document(subject: SyntheticSubject) -> dict:
     return {
         "units": "mm",
         "subject": subject.anatomy.name,
-        "landmarks": {k: [float(v) for v in lm[k]] for k in ("condyle_left", "condyle_right", "chin")},
+        "landmarks": lm.as_dict(),
         "poses": poses,
     }
 

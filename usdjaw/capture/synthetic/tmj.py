@@ -53,6 +53,7 @@ from scipy.optimize import brentq
 
 from usdjaw.capture.synthetic.anatomy import Anatomy
 from usdjaw.errors import InputError
+from usdjaw.solve.landmarks import Landmarks
 from usdjaw.solve.rotations import matrix_from_axis_angle, matrix_from_vector_pair
 
 __all__ = ["TMJModel", "EXTREMAL_NAMES"]
@@ -125,9 +126,9 @@ class TMJModel:
         self._extremal = self._solve_extremal()
 
     # ------------------------------------------------------------------ geometry
-    def landmarks(self) -> dict[str, np.ndarray]:
+    def landmarks(self) -> Landmarks:
         """Neutral landmarks ``condyle_left``, ``condyle_right``, ``chin``: (3,) float64 each (mm)."""
-        return {"condyle_left": self._cl0.copy(), "condyle_right": self._cr0.copy(), "chin": self._chin0.copy()}
+        return Landmarks(self._cl0, self._cr0, self._chin0)
 
     def eminence_height(self, travel: np.ndarray, side: str) -> np.ndarray:
         """Height (mm, along Y) of one eminence path above its neutral condyle centre.
