@@ -30,19 +30,18 @@ def make_inputs(folder: Path, frames: int):
     from usdjaw.capture.synthetic.anatomy import get_anatomy
     from usdjaw.capture.synthetic.meshes import mandible_mesh, skull_mesh
     from usdjaw.capture.synthetic.tmj import TMJModel
-    from usdjaw.solve.frame import jaw_frame
     from usdjaw.solve.transforms import matrix_from_rig_params
 
     lm = TMJModel(get_anatomy("human_a")).landmarks()
-    c = jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"])
+    c = lm.frame
     mandible, skull = mandible_mesh(**lm), skull_mesh(**lm)
     rng = np.random.default_rng(0)
     sy, sx = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1, 9), indexing="ij")
-    posterior = np.stack([lm["chin"][0] + 10 * (1 - 2 * sx) * (1 - sy), lm["chin"][1] - 45 * sy, lm["chin"][2] + 8 * sy], -1)
+    posterior = np.stack([lm.chin[0] + 10 * (1 - 2 * sx) * (1 - sy), lm.chin[1] - 45 * sy, lm.chin[2] + 8 * sy], -1)
     anterior = posterior + np.array([0.0, 0.0, 9.0]) * (1 - sy)[..., None]
     n = 96
     rig = RigData(
-        c, lm["chin"], posterior, anterior, lm["chin"] + rng.normal(scale=8, size=(n, 3)),
+        c, lm.chin, posterior, anterior, lm.chin + rng.normal(scale=8, size=(n, 3)),
         np.full(n, 5.0), rng.normal(scale=0.1, size=(n, 6)),
     )
     asset = write_character(folder / "character.usda", mandible.vertices, mandible.faces, skull.vertices, skull.faces, rig)

@@ -51,8 +51,7 @@ def main() -> None:
     )
     from usdjaw.capture.synthetic.subject import make_subject
     from usdjaw.capture.track import Tracker, TrackOptions, track
-    from usdjaw.solve.frame import jaw_frame
-    from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+    from usdjaw.solve.vertex_error import weighted_vertex_error
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=24)
@@ -151,7 +150,7 @@ def main() -> None:
                   f"{dr.max():.4f} deg   corners only {ct.mean():.4f} mm, {cr.mean():.4f} deg")
         lm = subject.landmarks
         v = np.asarray(subject.mandible.vertices, float)
-        w = vertex_weights(v, jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"]), lm["chin"])
+        w = lm.vertex_weights(v)
         err = weighted_vertex_error(result.jaw, jaw[result.frames], v, w)
         print(f"jaw weighted vertex error: mean {err.mean():.4f} mm, max {err.max():.4f} mm "
               f"({len(result.frames)} frames)")

@@ -44,9 +44,8 @@ def main() -> None:
     from usdjaw.capture.session import capture_corpus, compare_fitted_rigs
     from usdjaw.cli.terminal import TerminalProgress
     from usdjaw.capture.synthetic.subject import make_subject
-    from usdjaw.solve.frame import jaw_frame
     from usdjaw.solve.manifold import CENTER_COUNTS, MIN_POINTS_PER_CENTER
-    from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+    from usdjaw.solve.vertex_error import weighted_vertex_error
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1200, help="corpus frames to film and track (default 1200)")
@@ -75,7 +74,7 @@ def main() -> None:
         print(f"calibration from {args.views} views: RMS max {max(captured.calibration.rms.values()):.4f} px")
     else:
         print("tracked with the renderer's true cameras (no calibration)")
-    w = vertex_weights(vertices, jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"]), lm["chin"])
+    w = lm.vertex_weights(vertices)
     jaw_err = weighted_vertex_error(tracked.jaw, truth, vertices, w)
     print(f"tracked vs true corpus: weighted vertex error mean {jaw_err.mean():.4f} mm, max {jaw_err.max():.4f} mm")
 

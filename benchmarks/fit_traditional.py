@@ -25,13 +25,10 @@ import numpy as np
 
 def load_problem(frames: int):
     from usdjaw.capture.synthetic.subject import make_subject
-    from usdjaw.solve.frame import jaw_frame
 
     subject = make_subject(frames=frames, seed=0)
     lm = subject.landmarks
-    frame = jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"])
-    reach = float(np.linalg.norm(lm["chin"] - frame[:3, 3]))
-    return subject.corpus_poses, frame, reach
+    return subject.corpus_poses, lm.frame, lm.reach
 
 
 def run_usdjaw(poses, frame, reach, rig):

@@ -39,10 +39,9 @@ def worker(folder: Path, mode: str, target: str) -> None:
     from usdjaw.author.rig_files import load_rig
     from usdjaw.capture.synthetic import make_subject
     from usdjaw.io.target_poses import load_target_poses
-    from usdjaw.solve.frame import jaw_frame
     from usdjaw.solve.retarget import retarget_rig
     from usdjaw.solve.transforms import transform_points
-    from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+    from usdjaw.solve.vertex_error import weighted_vertex_error
 
     t0 = time.perf_counter()
     poses = load_target_poses(folder / "target" / "extremal_poses.json")
@@ -52,9 +51,9 @@ def worker(folder: Path, mode: str, target: str) -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     subject = make_subject(target, frames=3000)
     lm = subject.landmarks
-    rig_poses, _ = result.rig.pose_from_chin(transform_points(subject.take.poses, lm["chin"]))
+    rig_poses, _ = result.rig.pose_from_chin(transform_points(subject.take.poses, lm.chin))
     v = subject.mandible.vertices
-    w = vertex_weights(v, jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"]), lm["chin"])
+    w = lm.vertex_weights(v)
     err = weighted_vertex_error(rig_poses, subject.take.poses, v, w)
     print(json.dumps({"seconds": seconds, "peak_mb": peak, "mean_mm": float(err.mean()),
                       "p95_mm": float(np.percentile(err, 95)), "max_mm": float(err.max())}))

@@ -50,10 +50,9 @@ def main() -> None:
     from usdjaw.solve.empirical_fit import fit_empirical_rig
     from usdjaw.solve.envelope import Envelope
     from usdjaw.solve.evaluation import error_stats
-    from usdjaw.solve.frame import jaw_frame
     from usdjaw.solve.traditional import fit_traditional
     from usdjaw.solve.transforms import matrix_from_rig_params, transform_points
-    from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+    from usdjaw.solve.vertex_error import weighted_vertex_error
 
     subject = make_subject(frames=args.frames, seed=0)
     lm = subject.landmarks
@@ -82,16 +81,14 @@ def main() -> None:
     }
 
     take = subject.take.poses
-    chin_take = transform_points(take, lm["chin"])
-    frame0 = jaw_frame(lm["condyle_left"], lm["condyle_right"], lm["chin"])
-    weights = vertex_weights(vertices, frame0, lm["chin"])
+    chin_take = transform_points(take, lm.chin)
+    weights = lm.vertex_weights(vertices)
     ours, _ = rig.pose_from_chin(chin_take)
     ours_err = error_stats(weighted_vertex_error(ours, take, vertices, weights))
 
     # The peer: scipy's RBF interpolation of Theta over the same chin points.
-    reach = float(np.linalg.norm(lm["chin"] - frame0[:3, 3]))
-    six = fit_traditional(subject.corpus_poses, frame0, "6dof", rotation_scale=reach)
-    chin_corpus = transform_points(six.poses, lm["chin"])
+    six = fit_traditional(subject.corpus_poses, lm.frame, "6dof", rotation_scale=lm.reach)
+    chin_corpus = transform_points(six.poses, lm.chin)
     t0 = time.perf_counter()
     peer = RBFInterpolator(chin_corpus, six.params, neighbors=64, smoothing=1e-3, kernel="thin_plate_spline")
     peer_fit = time.perf_counter() - t0

@@ -42,9 +42,8 @@ from usdjaw.capture.track import track
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.tracking_files import write_track_outputs
 from usdjaw.solve.evaluation import fit_and_evaluate
-from usdjaw.solve.frame import jaw_frame
 from usdjaw.solve.traditional import min_frames
-from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+from usdjaw.solve.vertex_error import weighted_vertex_error
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
@@ -103,8 +102,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     truth = load_corpus(session["truth"])
     frames = corpus.times.astype(int)
     vertices = np.asarray(subject.mandible.vertices, float)
-    frame = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
-    weights = vertex_weights(vertices, frame, landmarks["chin"])
+    weights = landmarks.vertex_weights(vertices)
     jaw_error = weighted_vertex_error(corpus.poses, truth.poses[frames], vertices, weights)
     rig = fit_and_evaluate(corpus.poses, landmarks, "6dof", vertices)
     rig_error = weighted_vertex_error(rig.fit.poses, truth.poses[frames], vertices, weights)

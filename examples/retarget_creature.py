@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> Path:
         print(f"  {name:<6} chin {err['chin_mm']:.3f} mm, pose {err.get('pose_mm', float('nan')):.3f} mm")
 
     # Drive the creature with the actor's performance: the actor's sliders, played on the creature's rig.
-    actor_chin = transform_points(actor.take.poses, actor.landmarks["chin"])
+    actor_chin = transform_points(actor.take.poses, actor.landmarks.chin)
     sliders = load_rig(actor_rig).sliders_from_chin(actor_chin)
     creature_poses = result.rig.pose_from_sliders(sliders)
     anim = write_animation(args.out / "creature_anim.usda", asset, np.arange(len(creature_poses)), creature_poses,

@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import atomic_outputs
+from usdjaw.solve.landmarks import check_landmarks
 
 __all__ = [
     "FACE_NAMES",
@@ -208,7 +209,7 @@ def look_at_camera(
 
 def mouth_point(landmarks: dict[str, np.ndarray]) -> np.ndarray:
     """Where the incisal edges meet: a little above and in front of the reference point (mm)."""
-    return np.asarray(landmarks["chin"], float) + np.array([0.0, 18.0, 5.0])
+    return check_landmarks(landmarks).chin + np.array([0.0, 18.0, 5.0])
 
 
 def rig_target(landmarks: dict[str, np.ndarray]) -> np.ndarray:

@@ -37,9 +37,9 @@ from usdjaw.progress import Progress
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.empirical_fit import fit_empirical_rig
 from usdjaw.solve.evaluation import held_out_errors
-from usdjaw.solve.frame import jaw_frame
+from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.transforms import transform_points
-from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+from usdjaw.solve.vertex_error import weighted_vertex_error
 
 __all__ = [
     "CAPTURE_FILES",
@@ -259,7 +259,7 @@ def compare_fitted_rigs(
     tracked_poses: np.ndarray,
     true_poses: np.ndarray,
     take_poses: np.ndarray,
-    landmarks: dict[str, np.ndarray],
+    landmarks: Landmarks | dict[str, np.ndarray],
     vertices: np.ndarray,
     **fit_options,
 ) -> RigComparison:
@@ -271,7 +271,7 @@ def compare_fitted_rigs(
         Jaw poses relative to the skull: as tracked, and the truth of the same frames.
     take_poses : ndarray, shape (T, 4, 4)
         The subject's held-out take (ground truth).
-    landmarks : dict
+    landmarks : Landmarks or mapping
     vertices : ndarray, shape (N, 3)
         Mandible at neutral, for the weighted vertex error (paper §6.1).
     **fit_options
@@ -282,9 +282,9 @@ def compare_fitted_rigs(
     RigComparison
     """
     take = np.asarray(take_poses, dtype=np.float64)
-    frame = jaw_frame(landmarks["condyle_left"], landmarks["condyle_right"], landmarks["chin"])
-    weights = vertex_weights(vertices, frame, landmarks["chin"])
-    chin = transform_points(take, landmarks["chin"])
+    landmarks = check_landmarks(landmarks)
+    weights = landmarks.vertex_weights(vertices)
+    chin = transform_points(take, landmarks.chin)
     rigs, errors, predicted = [], [], []
     for poses in (tracked_poses, true_poses):
         rig = fit_empirical_rig(poses, landmarks, **fit_options)

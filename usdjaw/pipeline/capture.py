@@ -16,8 +16,7 @@ from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import atomic_outputs
 from usdjaw.io.corpus import Corpus, load_corpus, save_corpus
 from usdjaw.progress import Progress
-from usdjaw.solve.rigs import landmark_frame
-from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+from usdjaw.solve.vertex_error import weighted_vertex_error
 
 __all__ = ["FIT_CORPUS", "CaptureOptions", "CaptureStage", "capture_outputs", "capture_stage"]
 
@@ -157,7 +156,7 @@ def capture_stage(capture_dir: Path, subject, corpus: Corpus, vertices: np.ndarr
     with atomic_outputs([fit_path], force=force) as (tmp,):
         save_corpus(tmp, poses, corpus.times)
 
-    weights = vertex_weights(vertices, landmark_frame(lm)[0], lm["chin"])
+    weights = lm.vertex_weights(vertices)
     truth = subject.corpus.poses[kept]
     cam = captured.renderer.cameras[0]
     calibration = captured.calibration

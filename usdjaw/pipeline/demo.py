@@ -24,10 +24,10 @@ from usdjaw.pipeline.fit import RigFit, fit_rig
 from usdjaw.pipeline.report import REPORT_FILES, write_report
 from usdjaw.progress import Progress
 from usdjaw.solve.evaluation import ErrorStats, error_stats
-from usdjaw.solve.rigs import get_rig, landmark_frame
+from usdjaw.solve.rigs import get_rig
 from usdjaw.solve.traditional import TRADITIONAL_RIGS
 from usdjaw.solve.transforms import transform_points
-from usdjaw.solve.vertex_error import vertex_weights, weighted_vertex_error
+from usdjaw.solve.vertex_error import weighted_vertex_error
 
 __all__ = ["DemoPaths", "DemoResult", "demo_paths", "demo_outputs", "retarget_to_subject", "run_demo"]
 
@@ -150,8 +150,8 @@ def retarget_to_subject(rig, rig_path: Path, target_name: str, target_dir: Path,
                             "(full adaptation, human weights)")
     lm = target.landmarks
     take = target.take.poses
-    adapted, _ = result.rig.pose_from_chin(transform_points(take, lm["chin"]))
-    weights = vertex_weights(target.mandible.vertices, landmark_frame(lm)[0], lm["chin"])
+    adapted, _ = result.rig.pose_from_chin(transform_points(take, lm.chin))
+    weights = lm.vertex_weights(target.mandible.vertices)
     return error_stats(weighted_vertex_error(adapted, take, target.mandible.vertices, weights))
 
 
@@ -229,7 +229,7 @@ def run_demo(out: Path, *, subject: str, frames: int = 9000, seed: int = 0, forc
     announce(stages - 1, stages, "writing the rig as a USD character and baking the take's chin track ...")
     write_rig_asset(paths.rig_path, rig, synthetic.mandible, synthetic.skull, corpus_sha256=corpus.sha256,
                     source=provenance, force=force)
-    chin = transform_points(take.poses, landmarks["chin"])
+    chin = transform_points(take.poses, landmarks.chin)
     poses, _ = rig.pose_from_chin(chin)
     write_animation(paths.anim_path, paths.rig_path, take.times, poses, rig.frame,
                     controls=ControlCurves(take.times, chin, "chin"), force=force)

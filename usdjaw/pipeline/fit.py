@@ -19,7 +19,7 @@ from usdjaw.errors import InputError
 from usdjaw.io.atomic import USD_SUFFIXES, check_outputs, one_unit
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.fit_files import fit_output_paths, write_fit_outputs
-from usdjaw.io.landmarks import load_landmarks
+from usdjaw.io.landmarks import Landmarks, load_landmarks
 from usdjaw.io.mesh import load_mesh
 from usdjaw.io.units import check_corpus_matches_landmarks, check_mesh_matches_landmarks
 from usdjaw.progress import Progress
@@ -71,7 +71,7 @@ class FitRun:
 
 def fit_rig(
     poses: ArrayLike,
-    landmarks: dict[str, np.ndarray],
+    landmarks: Landmarks | dict[str, np.ndarray],
     rig: str = "empirical",
     *,
     vertices: ArrayLike | None = None,
@@ -83,7 +83,7 @@ def fit_rig(
     Parameters
     ----------
     poses : array-like, shape (F, 4, 4)
-    landmarks : dict
+    landmarks : Landmarks or mapping
         ``condyle_left``, ``condyle_right``, ``chin`` (3,) mm, neutral pose.
     rig : str
         A name of :data:`usdjaw.solve.rigs.RIGS`.
@@ -103,13 +103,13 @@ def fit_rig(
     return RigFit(rig, fitted, evaluation, time.perf_counter() - t0)
 
 
-def bijectivity_guides(rig, poses: ArrayLike, landmarks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def bijectivity_guides(rig, poses: ArrayLike, landmarks: Landmarks) -> tuple[np.ndarray, np.ndarray]:
     """The corpus chin points (F, 3) and the Eq. 15 measure (F,) there, shown on the character's guides."""
     from usdjaw.solve.bijectivity import bijectivity_measure
     from usdjaw.solve.transforms import transform_points
 
-    chin = transform_points(poses, landmarks["chin"])
-    reach = float(np.linalg.norm(landmarks["chin"] - rig.frame[:3, 3]))
+    chin = transform_points(poses, landmarks.chin)
+    reach = float(np.linalg.norm(landmarks.chin - rig.frame[:3, 3]))
     return chin, bijectivity_measure(chin, poses, rig.frame, reach)
 
 

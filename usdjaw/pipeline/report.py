@@ -63,7 +63,7 @@ def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False)
         Fitted on ``corpus``; the traditional rigs are fitted here.
     corpus, take : Corpus
         Poses (F, 4, 4) and (T, 4, 4).
-    landmarks : dict
+    landmarks : Landmarks
     vertices : ndarray, shape (N, 3)
         Mandible at neutral, for the error metric.
     force : bool
@@ -72,8 +72,8 @@ def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False)
 
     errors = held_out_errors(corpus.poses, take.poses, landmarks, vertices, empirical=rig)
     summary = {name: error_stats(e).to_dict() for name, e in errors.items()}
-    chin = transform_points(corpus.poses, landmarks["chin"])
-    reach = float(np.linalg.norm(landmarks["chin"] - rig.frame[:3, 3]))
+    chin = transform_points(corpus.poses, landmarks.chin)
+    reach = float(np.linalg.norm(landmarks.chin - rig.frame[:3, 3]))
     measure = bijectivity_measure(chin, corpus.poses, rig.frame, reach)
     details = {
         **summary,

@@ -321,7 +321,9 @@ def _target_landmarks(landmarks: Landmarks | dict | None) -> Landmarks | None:
         raise FitError(f"target landmarks: {exc}") from None
 
 
-def _target_axes(rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: Landmarks | None) -> tuple[np.ndarray, np.ndarray]:
+def _target_axes(
+    rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: Landmarks | None
+) -> tuple[np.ndarray, np.ndarray]:
     """Target jaw axes (3, 3) and initial origin (3,): ``o_init = T_C o*`` (paper §5.2).
 
     The axes come from the target's landmarks when given, else the
