@@ -39,7 +39,7 @@ def check_landmarks(data: object, source: str) -> Landmarks:
     missing = [k for k in LANDMARK_KEYS if k not in data]
     if missing:
         raise LandmarkError(f"{source}: missing landmark key(s) {', '.join(missing)}; each is [x, y, z]")
-    out = {key: check_point(data[key], source, key) * UNITS_TO_MM[units] for key in LANDMARK_KEYS}
+    out = {key: check_point(data[key], source, key, UNITS_TO_MM[units]) for key in LANDMARK_KEYS}
     try:
         axes = jaw_axes(out["condyle_left"], out["condyle_right"], out["chin"])
     except ValueError as exc:
@@ -73,8 +73,8 @@ def likely_units(raw: float, typical_mm: float) -> str | None:
     return min(UNITS_TO_MM, key=lambda u: abs(np.log(raw * UNITS_TO_MM[u] / typical_mm)))
 
 
-def check_point(value: object, source: str, key: str) -> np.ndarray:
-    """Three finite JSON numbers (not booleans, not strings) as a float64 (3,) array.
+def check_point(value: object, source: str, key: str, mm_per_unit: float = 1.0) -> np.ndarray:
+    """Three finite JSON numbers (not booleans, not strings) in units of ``mm_per_unit`` as a float64 (3,) array in mm.
 
     Raises
     ------
@@ -84,7 +84,7 @@ def check_point(value: object, source: str, key: str) -> np.ndarray:
     if (not isinstance(value, (list, tuple)) or len(value) != 3
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
         raise LandmarkError(f"{source}: '{key}' must be three numbers [x, y, z], got {value!r}")
-    point = np.asarray(value, dtype=np.float64)
+    point = np.asarray(value, dtype=np.float64) * mm_per_unit
     if not np.isfinite(point).all() or np.abs(point).max() > MAX_COORDINATE_MM:
         raise LandmarkError(f"{source}: '{key}' must be three finite numbers within {MAX_COORDINATE_MM:g} mm of the "
                             f"origin, got {value!r}")
