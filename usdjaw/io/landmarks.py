@@ -36,7 +36,7 @@ def check_landmarks(data: object, source: str) -> dict[str, np.ndarray]:
     missing = [k for k in LANDMARK_KEYS if k not in data]
     if missing:
         raise LandmarkError(f"{source}: missing landmark key(s) {', '.join(missing)}; each is [x, y, z]")
-    out = {key: check_point(data[key], source, key) * UNITS_TO_MM[units] for key in LANDMARK_KEYS}
+    out = {key: check_point(data[key], source, key, UNITS_TO_MM[units]) * UNITS_TO_MM[units] for key in LANDMARK_KEYS}
     try:
         axes = jaw_axes(out["condyle_left"], out["condyle_right"], out["chin"])
     except ValueError as exc:
@@ -70,8 +70,10 @@ def likely_units(raw: float, typical_mm: float) -> str | None:
     return min(UNITS_TO_MM, key=lambda u: abs(np.log(raw * UNITS_TO_MM[u] / typical_mm)))
 
 
-def check_point(value: object, source: str, key: str) -> np.ndarray:
+def check_point(value: object, source: str, key: str, scale: float = 1.0) -> np.ndarray:
     """Three finite JSON numbers (not booleans, not strings) as a float64 (3,) array.
+
+    ``scale`` is millimetres per unit of the values: the bound is on the point in mm.
 
     Raises
     ------
@@ -81,8 +83,11 @@ def check_point(value: object, source: str, key: str) -> np.ndarray:
     if (not isinstance(value, (list, tuple)) or len(value) != 3
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
         raise LandmarkError(f"{source}: '{key}' must be three numbers [x, y, z], got {value!r}")
-    point = np.asarray(value, dtype=np.float64)
-    if not np.isfinite(point).all() or np.abs(point).max() > MAX_COORDINATE_MM:
+    try:
+        point = np.asarray(value, dtype=np.float64)
+    except OverflowError:  # a JSON integer beyond float64
+        point = np.full(3, np.inf)
+    if not np.isfinite(point).all() or np.abs(point).max() * scale > MAX_COORDINATE_MM:
         raise LandmarkError(f"{source}: '{key}' must be three finite numbers within {MAX_COORDINATE_MM:g} mm of the "
                             f"origin, got {value!r}")
     return point
@@ -98,11 +103,12 @@ def load_landmarks(path: os.PathLike | str) -> dict[str, np.ndarray]:
     if path.is_dir():
         raise LandmarkError(f"{path}: is a folder, not a landmarks file; give the JSON file's path")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(path.read_text(encoding="utf-8-sig"))
     except FileNotFoundError:
         raise LandmarkError(f"{path}: landmarks file not found") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise LandmarkError(f"{path}: not valid JSON ({exc})") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        # ValueError: json's own errors, and integers of more than 4300 digits; RecursionError: deep nesting.
+        raise LandmarkError(f"{path}: not valid JSON ({str(exc)[:200]})") from None
     return check_landmarks(data, str(path))
 
 
