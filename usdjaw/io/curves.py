@@ -19,7 +19,8 @@ __all__ = ["CURVE_COLUMNS", "read_curves", "write_curves"]
 
 # Python's float() also reads "1_0" (as 10), " 1", "infinity" and "nan": a CSV
 # cell must be a plain decimal (non-finite values are named separately below).
-_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^[+-]?(nan|inf|infinity)$", re.I)
+# ASCII digits only: \d would also take "\u0661" or a full-width "\uff11", which float() reads.
+_NUMBER = re.compile(r"^[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?$|^[+-]?(nan|inf|infinity)$", re.I)
 
 #: No chin point lies farther from the skull origin than this (10 m).
 MAX_CHIN_MM = 1e4
@@ -53,12 +54,17 @@ def read_curves(path: os.PathLike | str, kind: str, contiguous: bool = False) ->
     path = Path(path)
     header = ("frame",) + columns
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a BOM (spreadsheet exports) is not part of the header
     except FileNotFoundError:
         raise CurveError(f"{path}: track file not found") from None
+    except IsADirectoryError:
+        raise CurveError(f"{path}: is a folder, not a curves file; give the CSV file's path") from None
     except UnicodeDecodeError:
         raise CurveError(f"{path}: not a text CSV file") from None
-    rows = list(csv.reader(text.splitlines()))
+    try:
+        rows = list(csv.reader(text.splitlines()))
+    except csv.Error as exc:  # a field beyond csv's size limit (an unclosed quote swallowing the file)
+        raise CurveError(f"{path}: not a readable CSV file ({exc}); check for an unclosed quote") from None
     if not rows or tuple(c.strip() for c in rows[0]) != header:
         got = ",".join(rows[0]) if rows else "an empty file"
         raise CurveError(f"{path}: the header must be '{','.join(header)}', got {got!r}")
