@@ -258,7 +258,7 @@ def corpus_arrays(draw):
         op = draw(st.sampled_from(["dtype", "shape", "entry", "translation", "scale", "mirror", "extra", "times",
                                    "skull", "object", "drop", "random"]))
         p = arrays.get("poses")
-        if op == "dtype" and isinstance(p, np.ndarray):
+        if op == "dtype" and isinstance(p, np.ndarray) and p.dtype.kind == "f":
             arrays["poses"] = p.astype(draw(st.sampled_from(
                 [np.float32, np.float16, np.int64, np.uint8, np.bool_, np.complex128, "U8", "S4", np.longdouble])))
         elif op == "shape" and isinstance(p, np.ndarray):

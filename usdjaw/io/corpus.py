@@ -71,9 +71,11 @@ def check_pose_stack(arr: np.ndarray, source: str, key: str = "poses") -> np.nda
             f"{source}: '{key}' frame {bad[0]} has NaN or infinite entries "
             f"({len(bad)} such frames); drop or re-track those frames"
         )
-    err = rigidity_error(arr)
-    if np.any(err > RIGID_TOLERANCE):
-        bad = np.flatnonzero(err > RIGID_TOLERANCE)
+    with np.errstate(all="ignore"):
+        err = rigidity_error(arr)
+    # "not <=": a NaN deviation (entries near the float limit overflow) is not rigid either.
+    if np.any(~(err <= RIGID_TOLERANCE)):
+        bad = np.flatnonzero(~(err <= RIGID_TOLERANCE))
         raise CorpusError(
             f"{source}: '{key}' frame {bad[0]} is not a rigid transform (deviation {err[bad[0]]:.3g}, "
             f"tolerance {RIGID_TOLERANCE:g}; {len(bad)} such frames); poses must be rotations plus "
@@ -114,8 +116,13 @@ def load_corpus(path: os.PathLike | str) -> Corpus:
                 "with numpy.savez"
             ) from None
         raise CorpusError(f"{src}: not a readable .npz corpus ({exc})") from None
+    except MemoryError:
+        raise CorpusError(f"{src}: an array's header declares more data than can be loaded; the file is damaged, "
+                          "write it again with numpy.savez") from None
     except (OSError, zipfile.BadZipFile, EOFError) as exc:
         raise CorpusError(f"{src}: not a readable .npz corpus ({exc})") from None
+    except Exception as exc:  # a damaged member: zlib.error, SyntaxError / TokenError from its header, ...
+        raise CorpusError(f"{src}: not a readable .npz corpus (damaged: {type(exc).__name__}: {exc})") from None
     if "poses" not in arrays:
         raise CorpusError(f"{src}: no 'poses' array (found: {', '.join(sorted(arrays)) or 'nothing'})")
     poses = check_pose_stack(arrays["poses"], src)
@@ -123,7 +130,15 @@ def load_corpus(path: os.PathLike | str) -> Corpus:
         skull = check_pose_stack(arrays["skull"], src, "skull")
         if skull.shape != poses.shape:
             raise CorpusError(f"{src}: 'skull' has shape {skull.shape} but 'poses' has {poses.shape}")
-        poses = invert_rigid(skull) @ poses
+        with np.errstate(all="ignore"):
+            poses = invert_rigid(skull) @ poses
+        finite = np.isfinite(poses).all(axis=(1, 2))
+        if not finite.all():
+            bad = np.flatnonzero(~finite)
+            raise CorpusError(
+                f"{src}: 'skull' and 'poses' frame {bad[0]} give a jaw pose relative to the skull with NaN or "
+                f"infinite entries (translations near the float limit; {len(bad)} such frames); check their units"
+            )
     times = np.arange(len(poses), dtype=np.float64)
     if "times" in arrays:
         times = np.asarray(arrays["times"])

@@ -50,6 +50,15 @@ def load_mesh(path: os.PathLike | str):
         raise MeshError(f"{path}: the mesh has no vertices")
     if len(getattr(mesh, "faces", ())) == 0:
         raise MeshError(f"{path}: the mesh has no faces (a point cloud?); usdjaw needs a triangle mesh")
+    faces = np.asarray(mesh.faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        # trimesh reads a short "v 1 2" line by regrouping every vertex's numbers.
+        raise MeshError(f"{path}: the vertices (shape {vertices.shape}) or triangles (shape {faces.shape}) do not "
+                        "have 3 entries each; a vertex line with fewer than 3 coordinates?")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        bad = int(np.flatnonzero((faces < 0).any(axis=1) | (faces >= len(vertices)).any(axis=1))[0])
+        raise MeshError(f"{path}: face {bad} refers to vertex {faces[bad].tolist()} but the mesh has {len(vertices)} "
+                        "vertices (numbered from 1 in OBJ, from 0 in PLY); export the mesh again")
     finite = np.isfinite(vertices).all(axis=1)
     if not finite.all():
         raise MeshError(f"{path}: vertex {int(np.flatnonzero(~finite)[0])} has NaN or infinite coordinates")
