@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.errors import InputError
-from usdjaw.io.landmarks import UNITS_TO_MM, check_landmarks
+from usdjaw.io.landmarks import MAX_COORDINATE_MM, UNITS_TO_MM, check_landmarks
 from usdjaw.solve.procrustes import kabsch
 from usdjaw.solve.retarget import TargetPose
 from usdjaw.solve.transforms import rigidity_error, transform_points
@@ -42,17 +42,38 @@ class TargetPoses:
     sha256: str
 
 
-def _array(value, shape: tuple[int, ...], where: str, what: str) -> np.ndarray:
+def _numbers_only(value) -> bool:
+    """Whether ``value`` is a JSON number or nested lists of them (not bools, not strings like "1.5")."""
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _array(value, shape: tuple[int, ...], where: str, what: str, mm: float = 1.0) -> np.ndarray:
+    """``value`` as an array of ``shape`` (-1: any length), times ``mm``; finite after the unit conversion."""
+    if not _numbers_only(value):
+        raise InputError(f"{where}: '{what}' must be numbers, got {str(value)[:200]}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InputError(f"{where}: '{what}' must be numbers, got {value!r}") from None
+        raise InputError(f"{where}: '{what}' must be numbers, got {str(value)[:200]}") from None
+    except OverflowError:  # a JSON integer beyond float64
+        raise InputError(f"{where}: '{what}' contains a number beyond floating point range") from None
     if shape == (4, 4) and arr.shape == (16,):
         arr = arr.reshape(4, 4)
     if arr.shape != shape and not (len(shape) == 2 and shape[0] == -1 and arr.ndim == 2 and arr.shape[1] == shape[1]):
         raise InputError(f"{where}: '{what}' must have shape {shape}, got {arr.shape}")
     if not np.isfinite(arr).all():
         raise InputError(f"{where}: '{what}' contains NaN or infinite values")
+    if mm != 1.0:
+        with np.errstate(over="ignore"):
+            arr = arr * mm
+        if not np.isfinite(arr).all():
+            raise InputError(f"{where}: '{what}' overflows when converted to mm")
+    if what != "sliders" and what != "transform" and np.abs(arr).max(initial=0.0) > MAX_COORDINATE_MM:
+        # Far points overflow the landmark fit (and LAPACK's SVD then never returns).
+        raise InputError(f"{where}: '{what}' has a point {np.abs(arr).max():.3g} mm from the skull origin (more "
+                         f"than {MAX_COORDINATE_MM:g}); check the units")
     return arr
 
 
@@ -60,19 +81,23 @@ def _pose_from_landmarks(entry: dict, where: str, mm: float) -> tuple[np.ndarray
     marks = entry["landmarks"]
     if not isinstance(marks, dict) or "neutral" not in marks or "posed" not in marks:
         raise InputError(f"{where}: 'landmarks' must be {{\"neutral\": [[x, y, z], ...], \"posed\": [[x, y, z], ...]}}")
-    neutral = _array(marks["neutral"], (-1, 3), where, "landmarks.neutral") * mm
-    posed = _array(marks["posed"], (-1, 3), where, "landmarks.posed") * mm
+    neutral = _array(marks["neutral"], (-1, 3), where, "landmarks.neutral", mm)
+    posed = _array(marks["posed"], (-1, 3), where, "landmarks.posed", mm)
     if len(neutral) != len(posed) or len(neutral) < 3:
         raise InputError(
             f"{where}: landmarks need at least 3 points, the same in 'neutral' and 'posed'; "
             f"got {len(neutral)} and {len(posed)}"
         )
-    if np.linalg.svd(neutral - neutral.mean(axis=0), compute_uv=False)[1] < 1.0:
+    with np.errstate(all="ignore"):
+        spread = np.linalg.svd(neutral - neutral.mean(axis=0), compute_uv=False)[1]
+    if not spread >= 1.0:  # "not >=": NaN (coordinates near the float limit) is no spread either
         raise InputError(f"{where}: the landmarks lie on a line; click at least 3 points spread over the teeth")
-    transform = kabsch(neutral, posed)
-    off = np.linalg.norm(transform_points(transform, neutral) - posed, axis=1)
+    with np.errstate(all="ignore"):
+        transform = kabsch(neutral, posed)
+        off = np.linalg.norm(transform_points(transform, neutral) - posed, axis=1)
+    off[~np.isfinite(off)] = np.inf
     worst = int(np.argmax(off))
-    if off[worst] > RIGID_TOLERANCE_MM:
+    if not off[worst] <= RIGID_TOLERANCE_MM:
         raise InputError(
             f"{where}: the landmarks do not move rigidly: point {worst} is {off[worst]:.2f} mm from the best rigid "
             f"motion of the others (tolerance {RIGID_TOLERANCE_MM} mm); check its position in both poses"
@@ -91,28 +116,32 @@ def _pose(entry: object, index: int, source: str, mm: float, neutral_chin: np.nd
     transform = None
     if "transform" in entry:
         transform = _array(entry["transform"], (4, 4), where, "transform")
-        transform[:3, 3] *= mm
-        if rigidity_error(transform) > 1e-4:
+        with np.errstate(over="ignore"):
+            transform[:3, 3] *= mm
+        if not np.isfinite(transform).all() or np.abs(transform[:3, 3]).max() > MAX_COORDINATE_MM:
+            raise InputError(f"{where}: 'transform' moves the jaw more than {MAX_COORDINATE_MM:g} mm; check the "
+                             "units (row-major 4x4, translation in the file's units)")
+        if not rigidity_error(transform) <= 1e-4:
             raise InputError(f"{where}: 'transform' is not a rigid motion (row-major 4x4, column convention)")
     if "landmarks" in entry:
         from_marks, neutral = _pose_from_landmarks(entry, where, mm)
         if transform is not None:
             gap = np.linalg.norm(transform_points(transform, neutral) - transform_points(from_marks, neutral), axis=1).max()
-            if gap > RIGID_TOLERANCE_MM:
+            if not gap <= RIGID_TOLERANCE_MM:
                 raise InputError(
                     f"{where}: 'transform' and 'landmarks' disagree by {gap:.2f} mm at the landmarks; keep one"
                 )
         else:
             transform = from_marks
     if "chin" in entry:
-        chin = _array(entry["chin"], (3,), where, "chin") * mm
+        chin = _array(entry["chin"], (3,), where, "chin", mm)
     elif "landmarks" in entry:
         chin = np.asarray(entry["landmarks"]["posed"][0], dtype=np.float64) * mm
     else:
         raise InputError(f"{where}: give 'chin' (the front of the mandible in this pose) or 'landmarks'")
     if transform is not None and neutral_chin is not None:
         gap = float(np.linalg.norm(transform_points(transform, neutral_chin) - chin))
-        if gap > RIGID_TOLERANCE_MM:
+        if not gap <= RIGID_TOLERANCE_MM:
             raise InputError(
                 f"{where}: 'chin' is {gap:.2f} mm from where 'transform' moves the neutral chin landmark "
                 f"(tolerance {RIGID_TOLERANCE_MM} mm); the pose and its chin point disagree"
@@ -138,14 +167,17 @@ def load_target_poses(path: os.PathLike | str) -> TargetPoses:
         raw = path.read_bytes()
     except FileNotFoundError:
         raise InputError(f"{path}: poses file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a poses file; give the JSON file's path") from None
     try:
-        data = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
+        data = json.loads(raw.decode("utf-8-sig"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        # ValueError: json's own errors, and integers of more than 4300 digits; RecursionError: deep nesting.
+        raise InputError(f"{path}: not valid JSON ({str(exc)[:200]})") from None
     if not isinstance(data, dict) or not isinstance(data.get("poses"), list):
         raise InputError(f"{path}: expected {{\"units\": \"mm\", \"poses\": [...]}}")
     units = data.get("units")
-    if units not in UNITS_TO_MM:
+    if not isinstance(units, str) or units not in UNITS_TO_MM:
         raise InputError(f"{path}: 'units' is {units!r}; declare one of {', '.join(UNITS_TO_MM)}")
     landmarks = None
     if "landmarks" in data:
