@@ -569,3 +569,161 @@ def test_target_poses_any_value(folder, value):
     out = read_or_refuse(load_target_poses, path)
     if out is not None:
         check_poses_result(out)
+
+
+# ============================================================================= USD JawRig attributes
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt  # noqa: E402
+
+from usdjaw.author import rig_prim as rp  # noqa: E402
+from usdjaw.author.character import RIG_PATH  # noqa: E402
+from usdjaw.author.rig_files import load_rig  # noqa: E402
+from usdjaw.author.validate import has_errors, validate_file  # noqa: E402
+
+RIG_ARRAYS = {rp.POSTERIOR: Vt.Vec3dArray, rp.ANTERIOR: Vt.Vec3dArray, rp.MIDDLE: Vt.Vec3dArray,
+              rp.CENTERS: Vt.Vec3dArray, rp.SIGMAS: Vt.DoubleArray, rp.WEIGHTS: Vt.DoubleArray}
+RIG_ATTRIBUTES = [rp.VERSION, rp.FRAME, rp.REFERENCE_POINT, rp.RESOLUTION, *RIG_ARRAYS]
+WRONG_TYPES = [Sdf.ValueTypeNames.Double, Sdf.ValueTypeNames.Float3Array, Sdf.ValueTypeNames.String,
+               Sdf.ValueTypeNames.Int, Sdf.ValueTypeNames.Matrix4dArray, Sdf.ValueTypeNames.Double3]
+ENTRY_VALUES = [np.nan, np.inf, -np.inf, 0.0, -1.0, 1e300, 1e308, -1e308, 1e-300, 1e10]
+
+
+@pytest.fixture(scope="module")
+def rig_asset(tmp_path_factory) -> Path:
+    return fx.write_test_character(tmp_path_factory.mktemp("rig"))
+
+
+def _mutate_rig(stage: Usd.Stage, draw) -> list[str]:
+    """Apply 1-3 random edits to the JawRig prim; return the names of what was edited."""
+    prim = stage.GetPrimAtPath(RIG_PATH)
+    edited = []
+    for _ in range(draw(st.integers(1, 3))):
+        name = draw(st.sampled_from(RIG_ATTRIBUTES))
+        op = draw(st.sampled_from(["delete", "type", "length", "entry", "scale", "value", "units"]))
+        attr = prim.GetAttribute(name)
+        if op == "units":
+            edited.append("metersPerUnit")
+            value = draw(st.sampled_from([0.0, -0.001, float("nan"), float("inf"), 1e-300, 1e300, 0.01, 1.0]))
+            stage.GetRootLayer().pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, value)
+            continue
+        edited.append(name)
+        if op == "delete":
+            prim.RemoveProperty(name)
+        elif op == "type":
+            prim.RemoveProperty(name)
+            spec = stage.GetRootLayer().GetPrimAtPath(RIG_PATH)
+            Sdf.AttributeSpec(spec, name, draw(st.sampled_from(WRONG_TYPES)))
+        elif name in RIG_ARRAYS and op == "length":
+            values = np.array(attr.Get() if attr.Get() is not None else [], dtype=np.float64)
+            keep = draw(st.sampled_from([0, 1, 2, 5, 6, 7, 29, 30, 31, 1000]))
+            values = np.resize(values, (keep,) + values.shape[1:]) if values.size else np.zeros((keep,) + ((3,) if RIG_ARRAYS[name] is Vt.Vec3dArray else ()))
+            attr.Set(RIG_ARRAYS[name].FromNumpy(np.ascontiguousarray(values)))
+        elif name in RIG_ARRAYS and op in ("entry", "scale"):
+            values = np.array(attr.Get() if attr.Get() is not None else [], dtype=np.float64)
+            if values.size:
+                if op == "entry":
+                    values.reshape(-1)[draw(st.integers(0, values.size - 1))] = draw(st.sampled_from(ENTRY_VALUES))
+                else:
+                    values *= draw(st.sampled_from([0.0, -1.0, 1e-6, 1e6, 1e300]))
+                attr.Set(RIG_ARRAYS[name].FromNumpy(np.ascontiguousarray(values)))
+        elif name == rp.FRAME and op in ("entry", "scale", "value"):
+            m = np.array(attr.Get(), dtype=np.float64)
+            if op == "entry":
+                m[draw(st.integers(0, 3)), draw(st.integers(0, 3))] = draw(st.sampled_from(ENTRY_VALUES))
+            elif op == "scale":
+                m[:3, :3] *= draw(st.sampled_from([0.0, -1.0, 1.001, 2.0]))
+            else:
+                m[3, :3] = draw(st.sampled_from(ENTRY_VALUES))
+            attr.Set(Gf.Matrix4d(m.tolist()))
+        elif name == rp.REFERENCE_POINT and op in ("entry", "scale", "value"):
+            attr.Set(Gf.Vec3d(*[draw(st.sampled_from([*ENTRY_VALUES, 80.0])) for _ in range(3)]))
+        elif name == rp.RESOLUTION and op in ("entry", "scale", "value", "length"):
+            attr.Set(Gf.Vec2i(draw(st.sampled_from([-1, 0, 1, 2, 4, 5, 6, 2**31 - 1])),
+                              draw(st.sampled_from([-1, 0, 1, 2, 4, 5, 6, 2**31 - 1]))))
+        elif name == rp.VERSION:
+            attr.Set(draw(st.sampled_from([0, 1, 2, -1, 2**31 - 1])))
+    return edited
+
+
+def _check_rig_contract(path: Path, edited: list[str] | None) -> bool:
+    """load_rig refuses with a UsdjawError naming the file (and an edited attribute) or poses finitely; validate agrees."""
+    try:
+        rig = load_rig(path)
+    except UsdjawError as exc:
+        message = str(exc)
+        assert str(path) in message, message
+        if edited:
+            assert any(name in message for name in edited) or "JawRig" in message, message
+        refused = True
+    else:
+        refused = False
+        sliders = np.random.default_rng(0).uniform(0.0, 1.0, size=(64, 3))
+        with np.errstate(all="ignore"):
+            poses = rig.pose_from_sliders(sliders)
+        assert np.isfinite(poses).all(), "a rig load_rig accepted poses NaN"
+        assert np.max(rigidity_error(poses)) <= RIGID_TOLERANCE
+    try:
+        issues = validate_file(path)
+    except UsdjawError as exc:
+        assert str(path) in str(exc), str(exc)
+        flagged = True
+    else:
+        flagged = has_errors(issues)
+    assert flagged == refused, f"validate {'flags' if flagged else 'passes'} a rig load_rig {'refuses' if refused else 'loads'}: {issues if not refused else ''}"
+    return refused
+
+
+@fuzz(150)
+@given(data=st.data())
+def test_rig_prim_mutations(folder, rig_asset, data):
+    layer = Sdf.Layer.OpenAsAnonymous(str(rig_asset))
+    stage = Usd.Stage.Open(layer)
+    edited = _mutate_rig(stage, data.draw)
+    path = fresh(folder, ".usda")
+    layer.Export(str(path))
+    _check_rig_contract(path, edited)
+
+
+def test_unedited_rig_loads_and_validates(folder, rig_asset):
+    assert _check_rig_contract(rig_asset, None) is False
+
+
+@pytest.fixture(scope="module")
+def rig_text(rig_asset) -> list[str]:
+    layer = Sdf.Layer.OpenAsAnonymous(str(rig_asset))
+    stage = Usd.Stage.Open(layer)
+    # Keep the rig prim only: the text edits then hit its attributes, not the meshes.
+    for child in stage.GetPrimAtPath(RIG_PATH).GetParent().GetChildren():
+        if child.GetPath() != RIG_PATH:
+            stage.RemovePrim(child.GetPath())
+    for rel in (rp.SKELETON, rp.MANDIBLE):
+        stage.GetPrimAtPath(RIG_PATH).GetRelationship(rel).ClearTargets(True)
+    return layer.ExportToString().splitlines()
+
+
+TEXT_TOKENS = ["nan", "inf", "-inf", "1e999", "0", "-1", "1e308", "(", ")", "[", "]", ",", "", "double", "\"x\"",
+               "matrix4d", "point3d[]", "int2", "uniform", "@x.usda@", "None"]
+
+
+@pytest.mark.slow
+@fuzz(120)
+@given(data=st.data())
+def test_rig_usda_text_edits(folder, rig_text, data):
+    lines = list(rig_text)
+    rig_lines = [i for i, line in enumerate(lines) if "jaw:" in line]
+    for _ in range(data.draw(st.integers(1, 3))):
+        i = data.draw(st.sampled_from(rig_lines))
+        op = data.draw(st.sampled_from(["delete", "token", "truncate", "duplicate"]))
+        if op == "delete":
+            lines[i] = ""
+        elif op == "token":
+            words = lines[i].replace(",", " , ").replace("(", " ( ").replace(")", " ) ").split()
+            if words:
+                words[data.draw(st.integers(0, len(words) - 1))] = data.draw(st.sampled_from(TEXT_TOKENS))
+                lines[i] = " ".join(words)
+        elif op == "truncate":
+            lines[i] = lines[i][: data.draw(st.integers(0, max(len(lines[i]) - 1, 0)))]
+        elif op == "duplicate":
+            lines.insert(i, lines[i])
+    path = fresh(folder, ".usda")
+    path.write_text("\n".join(lines) + "\n")
+    _check_rig_contract(path, None)

@@ -335,20 +335,20 @@ def _stored_problems(prim: Usd.Prim) -> list[RigProblem]:
     """
     definition = prim.GetPrimDefinition()
     problems = []
-    for name in (*REQUIRED, MIDDLE):
+    # jaw:schemaVersion too: its fallback is the current version, but declared (even without a value) as
+    # a double it is a type mismatch usdValidation reports, so the rig must not load either.
+    for name in (*REQUIRED, MIDDLE, VERSION):
         attr = prim.GetAttribute(name)
         want = definition.GetAttributeDefinition(name).GetTypeName()
-        if not attr or not attr.HasAuthoredValue():
-            if name != MIDDLE:
-                problems.append(RigProblem("authored", name, "is not authored; the rig cannot pose the jaw without "
-                                           "it (restore the file usdjaw wrote, or refit)"))
-        else:
-            # The composed type name is the schema's whatever a layer says: the
-            # strongest spec tells what was authored (a hand edit to double).
-            authored = [str(spec.typeName) for spec in attr.GetPropertyStack() if spec.typeName]
-            if authored and authored[0] != str(want):
-                problems.append(RigProblem("types", name, f"is authored as {authored[0]}, but the JawRig schema "
-                                           f"says {want}; restore the file usdjaw wrote, or refit"))
+        # The composed type name is the schema's whatever a layer says: the
+        # strongest spec tells what was authored (a hand edit to double).
+        authored = [str(spec.typeName) for spec in attr.GetPropertyStack() if spec.typeName] if attr else []
+        if authored and authored[0] != str(want):
+            problems.append(RigProblem("types", name, f"is authored as {authored[0]}, but the JawRig schema "
+                                       f"says {want}; restore the file usdjaw wrote, or refit"))
+        elif (not attr or not attr.HasAuthoredValue()) and name not in (MIDDLE, VERSION):
+            problems.append(RigProblem("authored", name, "is not authored; the rig cannot pose the jaw without "
+                                       "it (restore the file usdjaw wrote, or refit)"))
     return problems
 
 
