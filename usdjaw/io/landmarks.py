@@ -36,7 +36,7 @@ def check_landmarks(data: object, source: str) -> dict[str, np.ndarray]:
     missing = [k for k in LANDMARK_KEYS if k not in data]
     if missing:
         raise LandmarkError(f"{source}: missing landmark key(s) {', '.join(missing)}; each is [x, y, z]")
-    out = {key: check_point(data[key], source, key, UNITS_TO_MM[units]) * UNITS_TO_MM[units] for key in LANDMARK_KEYS}
+    out = {key: check_point(data[key], source, key) * UNITS_TO_MM[units] for key in LANDMARK_KEYS}
     try:
         axes = jaw_axes(out["condyle_left"], out["condyle_right"], out["chin"])
     except ValueError as exc:
@@ -56,6 +56,10 @@ def check_landmarks(data: object, source: str) -> dict[str, np.ndarray]:
             f"{MIN_CONDYLE_WIDTH_MM:g}-{MAX_CONDYLE_WIDTH_MM:g} mm apart (human ~{TYPICAL_CONDYLE_WIDTH_MM:g})"
             + (f"; the values look like {likely}: set \"units\": \"{likely}\"" if likely and likely != units else "")
         )
+    far = [key for key in LANDMARK_KEYS if np.abs(out[key]).max() > MAX_COORDINATE_MM]
+    if far:  # in cm or m the raw bound above is not yet 10 m
+        raise LandmarkError(f"{source}: '{far[0]}' lies {np.abs(out[far[0]]).max():.4g} mm from the origin (declared "
+                            f"units {units!r}; more than {MAX_COORDINATE_MM:g} mm); check the units")
     return out
 
 
@@ -70,10 +74,8 @@ def likely_units(raw: float, typical_mm: float) -> str | None:
     return min(UNITS_TO_MM, key=lambda u: abs(np.log(raw * UNITS_TO_MM[u] / typical_mm)))
 
 
-def check_point(value: object, source: str, key: str, scale: float = 1.0) -> np.ndarray:
+def check_point(value: object, source: str, key: str) -> np.ndarray:
     """Three finite JSON numbers (not booleans, not strings) as a float64 (3,) array.
-
-    ``scale`` is millimetres per unit of the values: the bound is on the point in mm.
 
     Raises
     ------
@@ -87,7 +89,7 @@ def check_point(value: object, source: str, key: str, scale: float = 1.0) -> np.
         point = np.asarray(value, dtype=np.float64)
     except OverflowError:  # a JSON integer beyond float64
         point = np.full(3, np.inf)
-    if not np.isfinite(point).all() or np.abs(point).max() * scale > MAX_COORDINATE_MM:
+    if not np.isfinite(point).all() or np.abs(point).max() > MAX_COORDINATE_MM:
         raise LandmarkError(f"{source}: '{key}' must be three finite numbers within {MAX_COORDINATE_MM:g} mm of the "
                             f"origin, got {value!r}")
     return point
