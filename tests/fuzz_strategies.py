@@ -72,3 +72,12 @@ replacement_values = st.one_of(
 
 def finite(x) -> bool:
     return all(math.isfinite(v) for v in x)
+
+
+def holds_contract(folder: Path, suffix: str, content: bytes | str, reader, check, *args, **kwargs) -> None:
+    """Write ``content`` to a fresh file; ``reader`` refuses it properly, or ``check`` passes on what it read."""
+    path = fresh(folder, suffix)
+    path.write_bytes(content if isinstance(content, bytes) else content.encode("utf-8"))
+    out = read_or_refuse(reader, path, *args, **kwargs)
+    if out is not None:
+        check(out)

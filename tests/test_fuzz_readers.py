@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import usd_fixtures as fx
-from fuzz_strategies import fresh, json_values, nasty_numbers, read_or_refuse, replacement_values
+from fuzz_strategies import fresh, holds_contract, json_values, nasty_numbers, read_or_refuse, replacement_values
 from usdjaw.errors import UsdjawError
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.curves import MAX_CHIN_MM, read_curves
@@ -86,7 +86,8 @@ def mutated_landmarks(draw):
         elif op == "scale":
             factor = draw(st.sampled_from([0.0, 1e-3, 0.1, 10.0, 1000.0, -1.0, 1e6]))
             for k in LANDMARK_KEYS:
-                if isinstance(data.get(k), list) and all(isinstance(v, (int, float)) for v in data[k]):
+                if isinstance(data.get(k), list) and all(isinstance(v, float) or type(v) is int and abs(v) < 1e300
+                                                         for v in data[k]):
                     data[k] = [v * factor for v in data[k]]
         elif op == "extra":
             data[draw(st.text(max_size=8))] = draw(json_values)
@@ -96,11 +97,7 @@ def mutated_landmarks(draw):
 @fuzz(300)
 @given(value=json_values)
 def test_landmarks_any_json_value(folder, value):
-    path = fresh(folder, ".json")
-    path.write_text(json.dumps(value), encoding="utf-8")
-    out = read_or_refuse(load_landmarks, path)
-    if out is not None:
-        check_landmarks_result(out)
+    holds_contract(folder, ".json", json.dumps(value), load_landmarks, check_landmarks_result)
 
 
 @fuzz(400)
@@ -109,21 +106,13 @@ def test_landmarks_any_json_value(folder, value):
 @example(data={**VALID_LANDMARKS, "units": ["mm"]})
 @example(data={**VALID_LANDMARKS, "units": "m", "chin": [0.3, -41.5, 9000.0]})
 def test_landmarks_mutations(folder, data):
-    path = fresh(folder, ".json")
-    path.write_text(json.dumps(data), encoding="utf-8")
-    out = read_or_refuse(load_landmarks, path)
-    if out is not None:
-        check_landmarks_result(out)
+    holds_contract(folder, ".json", json.dumps(data), load_landmarks, check_landmarks_result)
 
 
 @fuzz(200)
 @given(raw=raw_bytes)
 def test_landmarks_raw_bytes(folder, raw):
-    path = fresh(folder, ".json")
-    path.write_bytes(raw)
-    out = read_or_refuse(load_landmarks, path)
-    if out is not None:
-        check_landmarks_result(out)
+    holds_contract(folder, ".json", raw, load_landmarks, check_landmarks_result)
 
 
 def test_valid_landmarks_still_load(folder):
@@ -198,11 +187,7 @@ def check_curves_result(out, kind: str, contiguous: bool) -> None:
 @given(case=mutated_curves())
 def test_curves_mutations(folder, case):
     kind, text, contiguous = case
-    path = fresh(folder, ".csv")
-    path.write_bytes(text.encode("utf-8"))
-    out = read_or_refuse(read_curves, path, kind, contiguous=contiguous)
-    if out is not None:
-        check_curves_result(out, kind, contiguous)
+    holds_contract(folder, ".csv", text.encode("utf-8"), read_curves, lambda out: check_curves_result(out, kind, contiguous), kind, contiguous=contiguous)
 
 
 @fuzz(200)
@@ -222,11 +207,7 @@ def test_curves_any_text(folder, kind, text, header):
 @example(kind="sliders", raw=b"frame,sx,sy,sz\n0," + b"1" * 200_000 + b",0,0\n")  # beyond csv's field limit
 @example(kind="sliders", raw=b"frame,sx,sy,sz\n0,\"0.5,0,0\n")
 def test_curves_raw_bytes(folder, kind, raw):
-    path = fresh(folder, ".csv")
-    path.write_bytes(raw)
-    out = read_or_refuse(read_curves, path, kind)
-    if out is not None:
-        check_curves_result(out, kind, False)
+    holds_contract(folder, ".csv", raw, read_curves, lambda out: check_curves_result(out, kind, False), kind)
 
 
 def test_valid_curves_variants_still_load(folder):
@@ -352,21 +333,13 @@ def test_corpus_damaged_zip(folder, compressed, cut, flips, truncate):
         raw[min(int(where * len(raw)), len(raw) - 1)] ^= 1 << bit
     if truncate:
         raw = raw[: int(cut * len(raw))]
-    path = fresh(folder, ".npz")
-    path.write_bytes(bytes(raw))
-    out = read_or_refuse(load_corpus, path)
-    if out is not None:
-        check_corpus_result(out)
+    holds_contract(folder, ".npz", bytes(raw), load_corpus, check_corpus_result)
 
 
 @fuzz(100)
 @given(raw=raw_bytes)
 def test_corpus_raw_bytes(folder, raw):
-    path = fresh(folder, ".npz")
-    path.write_bytes(raw)
-    out = read_or_refuse(load_corpus, path)
-    if out is not None:
-        check_corpus_result(out)
+    holds_contract(folder, ".npz", raw, load_corpus, check_corpus_result)
 
 
 @pytest.mark.parametrize("header", [b"{'descr': '<f8', 'fortran_order': False, 'shape': (10000000000000, 4, 4), }",
@@ -433,11 +406,7 @@ def mutated_mesh(draw):
 @example(case=(".ply", "\n".join(VALID_PLY_HEADER + VALID_PLY_BODY[:4] + ["3 0 1 99"] * 4) + "\n"))
 def test_mesh_text_mutations(folder, case):
     suffix, text = case
-    path = fresh(folder, suffix)
-    path.write_text(text)
-    out = read_or_refuse(load_mesh, path)
-    if out is not None:
-        check_mesh_result(out)
+    holds_contract(folder, suffix, text, load_mesh, check_mesh_result)
 
 
 @fuzz(150)
@@ -445,11 +414,7 @@ def test_mesh_text_mutations(folder, case):
 @example(suffix=".stl", raw=b"\x00" * 80 + (10**6).to_bytes(4, "little"))
 @example(suffix=".ply", raw=b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nend_header\n\x00")
 def test_mesh_raw_bytes(folder, suffix, raw):
-    path = fresh(folder, suffix)
-    path.write_bytes(raw)
-    out = read_or_refuse(load_mesh, path)
-    if out is not None:
-        check_mesh_result(out)
+    holds_contract(folder, suffix, raw, load_mesh, check_mesh_result)
 
 
 def test_valid_meshes_still_load(folder):
@@ -554,21 +519,13 @@ def test_valid_target_poses_still_load(folder, target_poses_json):
 @given(data=st.data())
 def test_target_poses_mutations(folder, target_poses_json, data):
     mutated = data.draw(mutated_poses(target_poses_json))
-    path = fresh(folder, ".json")
-    path.write_text(json.dumps(mutated))
-    out = read_or_refuse(load_target_poses, path)
-    if out is not None:
-        check_poses_result(out)
+    holds_contract(folder, ".json", json.dumps(mutated), load_target_poses, check_poses_result)
 
 
 @fuzz(150)
 @given(value=json_values | raw_bytes)
 def test_target_poses_any_value(folder, value):
-    path = fresh(folder, ".json")
-    path.write_bytes(value if isinstance(value, bytes) else json.dumps(value).encode())
-    out = read_or_refuse(load_target_poses, path)
-    if out is not None:
-        check_poses_result(out)
+    holds_contract(folder, ".json", value if isinstance(value, bytes) else json.dumps(value).encode(), load_target_poses, check_poses_result)
 
 
 # ============================================================================= USD JawRig attributes

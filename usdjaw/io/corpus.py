@@ -132,13 +132,8 @@ def load_corpus(path: os.PathLike | str) -> Corpus:
             raise CorpusError(f"{src}: 'skull' has shape {skull.shape} but 'poses' has {poses.shape}")
         with np.errstate(all="ignore"):
             poses = invert_rigid(skull) @ poses
-        finite = np.isfinite(poses).all(axis=(1, 2))
-        if not finite.all():
-            bad = np.flatnonzero(~finite)
-            raise CorpusError(
-                f"{src}: 'skull' and 'poses' frame {bad[0]} give a jaw pose relative to the skull with NaN or "
-                f"infinite entries (translations near the float limit; {len(bad)} such frames); check their units"
-            )
+        # Translations near the float limit overflow in S^-1 J: the product must be finite too.
+        check_pose_stack(poses, src, "poses relative to skull")
     times = np.arange(len(poses), dtype=np.float64)
     if "times" in arrays:
         times = np.asarray(arrays["times"])
