@@ -107,7 +107,8 @@ BROKEN = {
     "usdjaw:joint": (_set("jaw:joint", "skull/tongue"), "'skull/tongue' is not a joint"),
     "usdjaw:joint-rest": (_moved_rest, "differs from jaw:frame by up to 0.5 mm"),
     "usdjaw:mandible": (_target("jaw:mandible", SKELETON_PATH), "a Skeleton, not a Mesh"),
-    "usdValidation:AttributeTypeMismatch": (_float_sigmas, "jaw:rbf:sigmas"),
+    # usdjaw:types reports the same hand edit (the rig reader refuses it too).
+    "usdValidation:AttributeTypeMismatch": (_float_sigmas, "jaw:rbf:sigmas", {"usdjaw:types"}),
     "usdGeomValidators:StageMetadataChecker": (_no_units, "metersPerUnit"),
 }
 
