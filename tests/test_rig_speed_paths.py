@@ -113,6 +113,10 @@ def test_single_queries_equal_the_batch(rig, envelope):
     for k in range(len(chin)):
         pose, was_inside = rig.pose_from_chin(chin[k])
         assert was_inside[0] == inside[k]
-        np.testing.assert_allclose(pose[0], poses[k], rtol=0, atol=1e-12)
+        # Outside points are projected first, by a search that accepts steps on a cost decrease: near
+        # the closest point that cost resolves s only to ~sqrt(eps * cost / curvature), ~1e-8 mm for a
+        # point 0.7 mm out, and the single path's last bits differ from the batch's. Measured: up to
+        # 1.3e-8 mm apart (poses 5e-9) on this rig; inside points agree to 1e-14.
+        np.testing.assert_allclose(pose[0], poses[k], rtol=0, atol=1e-12 if inside[k] else 1e-7)
     for k in range(6):
         np.testing.assert_allclose(rig.pose_from_sliders(s[k])[0], slider_poses[k], rtol=0, atol=1e-12)
