@@ -363,10 +363,16 @@ def test_a_signal_mid_fit_leaves_nothing(base, tmp_path, sig, code):
     work = tmp_path / "work"
     shutil.copytree(base, work, symlinks=True)
     before = _snapshot(work)
-    proc = _start(FIT + ["-o", "rig.usda", "--out", "fit", "--force"], work)
-    time.sleep(3.0)
+    fit = [a for a in FIT if a != "--quiet"]
+    proc = _start(fit + ["-o", "rig.usda", "--out", "fit", "--force"], work)
+    # Signal once the fit is under way (its first progress line), not after a guessed delay: on a busy
+    # machine a signal during start-up, before the command installs its handlers, kills it by default.
+    first = proc.stderr.readline()
+    assert first.startswith("usdjaw: "), first
+    time.sleep(0.5)
     os.killpg(proc.pid, sig)
     _, err = proc.communicate(timeout=120)
+    err = first + err
     assert proc.returncode == code, err
     assert "Traceback" not in err and "*** " not in err, err  # glog's stack trace starts with ***
     assert _snapshot(work) == before and not _leftovers(work)
