@@ -30,6 +30,8 @@ def scan_images(root: os.PathLike | str) -> dict[str, dict[int, Path]]:
         If the folder does not exist or holds no camera folder with images.
     """
     root = Path(root)
+    if root.is_file():
+        raise CaptureError(f"{root}: is a file, not an image folder; give the folder holding <camera>/<frame:06d>.png")
     if not root.is_dir():
         raise CaptureError(f"{root}: image folder not found; expected {root}/<camera>/<frame:06d>.png")
     index: dict[str, dict[int, Path]] = {}
@@ -49,11 +51,18 @@ def read_grey(path: Path | None) -> tuple[np.ndarray | None, str | None]:
     problem : str or None
         Why the image could not be used.
     """
-    if path is None or not Path(path).is_file():
+    if path is None:
+        return None, "missing image"
+    if Path(path).is_dir():
+        return None, f"{path} is a folder, not an image"
+    if not Path(path).is_file():
         return None, f"missing image {path}"
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        return None, f"unreadable image {path}"
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        img = None
+    if img is None or img.size == 0:
+        return None, f"unreadable image {path} (corrupt, truncated or not a PNG)"
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
     if img.dtype != np.uint8:

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from usdjaw.capture.rig_layout import CubeLayout
+from usdjaw.capture.rig_layout import CubeLayout, _read_json, aruco_dictionary, json_number
 from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import atomic_outputs
 
@@ -101,28 +101,34 @@ def save_board(path: os.PathLike | str, spec: BoardSpec, force: bool = False) ->
 
 
 def load_board(path: os.PathLike | str) -> BoardSpec:
-    """Read a board JSON written by :func:`save_board`.
+    """Read and check a board JSON written by :func:`save_board`.
 
     Raises
     ------
     CaptureError
+        Naming the file, the key at fault and the fix.
     """
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        spec = BoardSpec(
-            str(doc["dictionary"]),
-            int(doc["squares_x"]),
-            int(doc["squares_y"]),
-            float(doc["square_mm"]),
-            float(doc["marker_mm"]),
-        )
-    except FileNotFoundError:
-        raise CaptureError(f"{path}: board file not found; check the path") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CaptureError(
-            f"{path}: malformed board JSON ({exc}); need dictionary, squares_x, squares_y, square_mm, marker_mm"
-        ) from None
-    if not hasattr(cv2.aruco, spec.dictionary) or not 0 < spec.marker_mm < spec.square_mm:
-        raise CaptureError(f"{path}: unknown dictionary or marker_mm not below square_mm")
-    return spec
+    doc = _read_json(path, "board")
+    keys = ("dictionary", "squares_x", "squares_y", "square_mm", "marker_mm")
+    if not isinstance(doc, dict):
+        raise CaptureError(f"{path}: expected a JSON object with {', '.join(keys)}")
+    missing = [k for k in keys if k not in doc]
+    if missing:
+        raise CaptureError(f"{path}: missing {', '.join(missing)}; a board JSON has {', '.join(keys)}")
+    dictionary = aruco_dictionary(doc["dictionary"], f"{path}: dictionary")
+    sx = json_number(doc["squares_x"], f"{path}: squares_x", integer=True)
+    sy = json_number(doc["squares_y"], f"{path}: squares_y", integer=True)
+    if sx < 2 or sy < 2 or sx * sy > 10000:
+        raise CaptureError(f"{path}: squares_x and squares_y must be 2 or more (a ChArUco board needs inner "
+                           f"corners), got {sx} x {sy}")
+    square = json_number(doc["square_mm"], f"{path}: square_mm", positive=True)
+    marker = json_number(doc["marker_mm"], f"{path}: marker_mm", positive=True)
+    if marker >= square:
+        raise CaptureError(f"{path}: marker_mm {marker:g} must be smaller than square_mm {square:g} "
+                           "(each marker sits inside a white square)")
+    n_tags = int(dictionary.bytesList.shape[0])
+    if sx * sy // 2 > n_tags:
+        raise CaptureError(f"{path}: a {sx} x {sy} board needs {sx * sy // 2} markers, {doc['dictionary']} has "
+                           f"{n_tags}; use a larger dictionary or fewer squares")
+    return BoardSpec(doc["dictionary"], sx, sy, square, marker)

@@ -37,6 +37,9 @@ __all__ = [
     "load_cameras",
     "save_cubes",
     "load_cubes",
+    "json_number",
+    "json_array",
+    "aruco_dictionary",
 ]
 
 #: The six faces of a cube, by outward normal in the cube's frame.
@@ -288,25 +291,114 @@ def default_cubes(landmarks: dict[str, np.ndarray], cube_size: float = 10.0, tag
     return CubeLayout("DICT_4X4_50", cube_size, tag_size, cubes)
 
 
-def _write_json(path: os.PathLike | str, doc, force: bool) -> Path:
-    with atomic_outputs([path], force=force) as (tmp,):
+def _write_json(path: os.PathLike | str, doc, force: bool, inputs=()) -> Path:
+    with atomic_outputs([path], force=force, inputs=inputs) as (tmp,):
         tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     return Path(path)
 
 
+_FORMAT = "see docs/file-formats.md#capture-files"
+
+
 def _read_json(path: os.PathLike | str, what: str):
     path = Path(path)
+    if path.is_dir():
+        raise CaptureError(f"{path}: is a folder, not a {what} JSON file; give the file's path")
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise CaptureError(f"{path}: {what} file not found; check the path") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CaptureError(f"{path}: cannot read {what} JSON ({exc}); write it as docs/file-formats.md#capture-files describes") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise CaptureError(f"{path}: cannot read {what} JSON ({exc}); write it as {_FORMAT} describes") from None
 
 
-def save_cameras(path: os.PathLike | str, cameras: list[Camera], force: bool = False) -> Path:
-    """Write a cameras JSON (docs/file-formats.md#cameras-json), atomically."""
-    return _write_json(path, [c.to_json() for c in cameras], force)
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def json_number(value, where: str, *, positive: bool = False, integer: bool = False) -> float:
+    """A JSON number (not a string or boolean), finite; else a CaptureError naming ``where`` ("FILE: item: key")."""
+    kind = "a whole number" if integer else "a number"
+    if not _is_number(value) or (integer and not float(value).is_integer()):
+        raise CaptureError(f"{where} must be {kind}, got {json.dumps(value)[:40]}; {_FORMAT}")
+    if not np.isfinite(value):
+        raise CaptureError(f"{where} must be finite, got {value}; {_FORMAT}")
+    if positive and value <= 0:
+        raise CaptureError(f"{where} must be > 0, got {value}; {_FORMAT}")
+    return int(value) if integer else float(value)
+
+
+def json_array(value, shape: tuple[int, ...] | tuple[tuple[int, ...], ...], where: str) -> np.ndarray:
+    """A JSON array of finite numbers of ``shape`` (or one of several shapes); else a CaptureError naming ``where``."""
+    shapes = shape if shape and isinstance(shape[0], tuple) else (shape,)
+    wanted = " or ".join("x".join(map(str, s)) for s in shapes)
+
+    def numbers(v) -> bool:
+        return all(numbers(x) for x in v) if isinstance(v, list) else _is_number(v)
+
+    if not isinstance(value, list) or not numbers(value):
+        raise CaptureError(f"{where} must be a list of {wanted} numbers, got {json.dumps(value)[:60]}; {_FORMAT}")
+    try:
+        arr = np.asarray(value, float)
+    except (ValueError, TypeError):  # ragged
+        arr = None
+    if arr is None or arr.shape not in shapes:
+        got = "ragged" if arr is None else "x".join(map(str, arr.shape)) or "a scalar"
+        raise CaptureError(f"{where} must be {wanted} numbers, got {got}; {_FORMAT}")
+    if not np.all(np.isfinite(arr)):
+        raise CaptureError(f"{where} has NaN or infinite values; {_FORMAT}")
+    return arr
+
+
+def aruco_dictionary(name, where: str):
+    """The predefined ``cv2.aruco`` dictionary called ``name``; else a CaptureError naming ``where``."""
+    ident = getattr(cv2.aruco, name, None) if isinstance(name, str) and name.startswith("DICT_") else None
+    if not isinstance(ident, int):
+        raise CaptureError(f"{where}: unknown ArUco dictionary {json.dumps(name)[:40]}; use a cv2.aruco predefined "
+                           "dictionary such as DICT_4X4_50")
+    return cv2.aruco.getPredefinedDictionary(ident)
+
+
+def _rotation_problem(R: np.ndarray) -> str | None:
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        return "is not a rotation (orthonormal, determinant +1): the pose must be rigid"
+    return None
+
+
+def save_cameras(path: os.PathLike | str, cameras: list[Camera], force: bool = False, inputs=()) -> Path:
+    """Write a cameras JSON (docs/file-formats.md#cameras-json), atomically; never onto one of ``inputs``."""
+    return _write_json(path, [c.to_json() for c in cameras], force, inputs)
+
+
+def _camera(path: Path, i: int, item) -> Camera:
+    if not isinstance(item, dict):
+        raise CaptureError(f"{path}: camera #{i} must be a JSON object with name, width, height, K, dist, R, t; "
+                           f"{_FORMAT}")
+    name = item.get("name")
+    if not isinstance(name, str) or not name.strip() or "/" in name:
+        raise CaptureError(f"{path}: camera #{i}: name must be a non-empty string (its image folder's name), "
+                           f"got {json.dumps(name)[:40]}")
+    missing = [k for k in ("width", "height", "K", "dist", "R", "t") if k not in item]
+    if missing:
+        raise CaptureError(f"{path}: camera {name}: missing {', '.join(missing)}; {_FORMAT}")
+    at = f"{path}: camera {name}:"
+    width = json_number(item["width"], f"{at} width", positive=True, integer=True)
+    height = json_number(item["height"], f"{at} height", positive=True, integer=True)
+    K = json_array(item["K"], (3, 3), f"{at} K")
+    dist = json_array(item["dist"], ((4,), (5,), (8,)), f"{at} dist")
+    R = json_array(item["R"], (3, 3), f"{at} R")
+    t = json_array(item["t"], (3,), f"{at} t")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise CaptureError(f"{at} K's focal lengths (K[0][0], K[1][1]) must be > 0 pixels, got "
+                           f"{K[0, 0]:g}, {K[1, 1]:g}; recalibrate or fix the file")
+    if np.abs(K[2] - [0.0, 0.0, 1.0]).max() > 1e-9:
+        raise CaptureError(f"{at} K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
+    problem = _rotation_problem(R)
+    if problem:
+        raise CaptureError(f"{at} R {problem}; recalibrate or fix the file")
+    if np.linalg.norm(t) > 1e5:
+        raise CaptureError(f"{at} t is {np.linalg.norm(t):.3g} mm from the world origin; lengths are millimetres")
+    return Camera(name, width, height, K, dist.ravel(), R, t)
 
 
 def load_cameras(path: os.PathLike | str) -> list[Camera]:
@@ -315,32 +407,17 @@ def load_cameras(path: os.PathLike | str) -> list[Camera]:
     Raises
     ------
     CaptureError
-        Naming the file and the camera at fault.
+        Naming the file, the camera and the field at fault.
     """
+    path = Path(path)
     doc = _read_json(path, "cameras")
     if not isinstance(doc, list) or not doc:
-        raise CaptureError(f"{path}: expected a non-empty JSON list of cameras")
-    cams = []
-    for i, item in enumerate(doc):
-        label = item.get("name", f"#{i}") if isinstance(item, dict) else f"#{i}"
-        try:
-            K = np.asarray(item["K"], float)
-            dist = np.asarray(item["dist"], float).ravel()
-            R = np.asarray(item["R"], float)
-            t = np.asarray(item["t"], float).ravel()
-            cam = Camera(str(item["name"]), int(item["width"]), int(item["height"]), K, dist, R, t)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise CaptureError(f"{path}: camera {label}: missing or malformed field ({exc})") from None
-        if K.shape != (3, 3) or dist.shape not in ((4,), (5,), (8,)) or R.shape != (3, 3) or t.shape != (3,):
-            raise CaptureError(f"{path}: camera {label}: K must be 3x3, dist 4/5/8 values, R 3x3, t 3 values")
-        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
-            raise CaptureError(f"{path}: camera {label}: non-finite values")
-        if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-            raise CaptureError(f"{path}: camera {label}: R is not a rotation")
-        cams.append(cam)
+        raise CaptureError(f"{path}: expected a non-empty JSON list of cameras; {_FORMAT}")
+    cams = [_camera(path, i, item) for i, item in enumerate(doc)]
     names = [c.name for c in cams]
     if len(set(names)) != len(names):
-        raise CaptureError(f"{path}: camera names repeat: {names}")
+        raise CaptureError(f"{path}: camera names repeat ({', '.join(sorted({n for n in names if names.count(n) > 1}))})"
+                           "; give every camera its own name")
     return cams
 
 
@@ -349,42 +426,75 @@ def save_cubes(path: os.PathLike | str, layout: CubeLayout, force: bool = False)
     return _write_json(path, layout.to_json(), force)
 
 
+def _cube(path: Path, i: int, item, n_tags: int) -> Cube:
+    if not isinstance(item, dict):
+        raise CaptureError(f"{path}: cube #{i} must be a JSON object with name, bone, faces; {_FORMAT}")
+    name = item.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise CaptureError(f"{path}: cube #{i}: name must be a non-empty string, got {json.dumps(name)[:40]}")
+    bone = item.get("bone")
+    if bone not in ("skull", "jaw"):
+        raise CaptureError(f"{path}: cube {name}: bone must be 'skull' or 'jaw', got {json.dumps(bone)[:40]}")
+    faces = item.get("faces")
+    if not isinstance(faces, dict) or not faces:
+        raise CaptureError(f"{path}: cube {name}: faces must be an object of face -> tag id, faces among "
+                           f"{', '.join(FACE_NAMES)}")
+    out = {}
+    for face, tag in faces.items():
+        if face not in FACE_NAMES:
+            raise CaptureError(f"{path}: cube {name}: unknown face {face!r}; faces are {', '.join(FACE_NAMES)}")
+        tag = json_number(tag, f"{path}: cube {name}: face {face}: tag id", integer=True)
+        if not 0 <= tag < n_tags:
+            raise CaptureError(f"{path}: cube {name}: face {face}: tag id {tag} is not in the dictionary "
+                               f"(ids 0..{n_tags - 1}); use a printed tag's id, or a larger dictionary")
+        out[face] = tag
+    pose = None
+    if item.get("pose_in_bone") is not None:
+        pose = json_array(item["pose_in_bone"], (4, 4), f"{path}: cube {name}: pose_in_bone")
+        problem = _rotation_problem(pose[:3, :3])
+        if problem or np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
+            raise CaptureError(f"{path}: cube {name}: pose_in_bone {problem or 'must end in the row 0 0 0 1'}")
+    return Cube(name, bone, out, pose)
+
+
 def load_cubes(path: os.PathLike | str) -> CubeLayout:
     """Read and check a marker-cube JSON (docs/file-formats.md#marker-cubes-json).
 
     Raises
     ------
     CaptureError
-        Naming the file and the cube at fault.
+        Naming the file, the cube, the face or key at fault.
     """
+    path = Path(path)
     doc = _read_json(path, "cubes")
-    try:
-        dictionary = str(doc["dictionary"])
-        layout = CubeLayout(dictionary, float(doc["cube_size_mm"]), float(doc["tag_size_mm"]))
-        items = list(doc["cubes"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CaptureError(f"{path}: missing or malformed field ({exc})") from None
-    if not hasattr(cv2.aruco, dictionary):
-        raise CaptureError(f"{path}: unknown ArUco dictionary {dictionary!r}; use e.g. DICT_4X4_50")
-    if not 0 < layout.tag_size_mm <= layout.cube_size_mm:
-        raise CaptureError(f"{path}: need 0 < tag_size_mm <= cube_size_mm")
-    for i, item in enumerate(items):
-        try:
-            name, bone = str(item["name"]), str(item["bone"])
-            faces = {str(k): int(v) for k, v in item["faces"].items()}
-            pose = np.asarray(item["pose_in_bone"], float) if "pose_in_bone" in item else None
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise CaptureError(f"{path}: cube #{i}: missing or malformed field ({exc})") from None
-        if bone not in ("skull", "jaw"):
-            raise CaptureError(f"{path}: cube {name}: bone must be 'skull' or 'jaw', got {bone!r}")
-        if not faces or set(faces) - set(FACE_NAMES):
-            raise CaptureError(f"{path}: cube {name}: faces must be a subset of {FACE_NAMES}")
-        if pose is not None and pose.shape != (4, 4):
-            raise CaptureError(f"{path}: cube {name}: pose_in_bone must be 4x4")
-        layout.cubes.append(Cube(name, bone, faces, pose))
-    ids = [t for c in layout.cubes for t in c.faces.values()]
-    if len(set(ids)) != len(ids):
-        raise CaptureError(f"{path}: a tag id is used twice; every face needs its own id")
+    if not isinstance(doc, dict):
+        raise CaptureError(f"{path}: expected a JSON object with dictionary, cube_size_mm, tag_size_mm, cubes; "
+                           f"{_FORMAT}")
+    missing = [k for k in ("dictionary", "cube_size_mm", "tag_size_mm", "cubes") if k not in doc]
+    if missing:
+        raise CaptureError(f"{path}: missing {', '.join(missing)}; {_FORMAT}")
+    dictionary = aruco_dictionary(doc["dictionary"], f"{path}: dictionary")
+    n_tags = int(dictionary.bytesList.shape[0])
+    cube_size = json_number(doc["cube_size_mm"], f"{path}: cube_size_mm", positive=True)
+    tag_size = json_number(doc["tag_size_mm"], f"{path}: tag_size_mm", positive=True)
+    if tag_size > cube_size:
+        raise CaptureError(f"{path}: tag_size_mm {tag_size:g} is larger than cube_size_mm {cube_size:g}; "
+                           "the tag is printed on a face")
+    if not isinstance(doc["cubes"], list) or not doc["cubes"]:
+        raise CaptureError(f"{path}: cubes must be a non-empty list; {_FORMAT}")
+    layout = CubeLayout(doc["dictionary"], cube_size, tag_size)
+    layout.cubes = [_cube(path, i, item, n_tags) for i, item in enumerate(doc["cubes"])]
+    names = [c.name for c in layout.cubes]
+    if len(set(names)) != len(names):
+        raise CaptureError(f"{path}: cube names repeat ({', '.join(sorted({n for n in names if names.count(n) > 1}))})"
+                           "; give every cube its own name")
+    owner: dict[int, str] = {}
+    for c in layout.cubes:
+        for face, tag in c.faces.items():
+            if tag in owner:
+                raise CaptureError(f"{path}: tag id {tag} is used twice ({owner[tag]} and cube {c.name} face {face}); "
+                                   "every face needs its own id")
+            owner[tag] = f"cube {c.name} face {face}"
     for bone in ("skull", "jaw"):
         if not any(c.bone == bone for c in layout.cubes):
             raise CaptureError(f"{path}: no cube on the {bone}; tracking needs at least one per bone")

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+import contextlib
+import signal
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -90,9 +92,13 @@ def _render(args: argparse.Namespace) -> int:
     else:
         jaw = take[:: args.stride][: args.frames].copy()
     jaw[0] = np.eye(4)  # the neutral frame the tracker measures the cube offsets at
-    renderer, paths = render_session(args.out, subject.landmarks, jaw, scale=args.scale, seed=args.seed,
-                                     calib_views=args.calib_views, static=args.static, force=args.force,
-                                     progress=terminal_progress(args.quiet))
+    from usdjaw.io.atomic import check_outputs, one_unit
+
+    check_outputs([args.out / "cameras.json"], args.force)  # --out a file, or in an unwritable folder: before the work
+    with one_unit():  # images, truth and JSON files appear together, or none after an error or a signal
+        renderer, paths = render_session(args.out, subject.landmarks, jaw, scale=args.scale, seed=args.seed,
+                                         calib_views=args.calib_views, static=args.static, force=args.force,
+                                         progress=terminal_progress(args.quiet))
     if not args.quiet:
         print(f"{args.frames} frames x {len(renderer.cameras)} cameras -> {args.out}")
         for role, path in paths.items():
@@ -106,11 +112,11 @@ def _calibrate(args: argparse.Namespace) -> int:
     from usdjaw.capture.rig_layout import load_cameras, save_cameras
     from usdjaw.io.atomic import check_outputs
 
-    check_outputs([args.output], args.force)
+    check_outputs([args.output], args.force, inputs=[args.board, args.truth], suffixes=(".json",))
     spec = load_board(args.board)
     truth = load_cameras(args.truth) if args.truth else None
     result = calibrate(args.images, spec, progress=terminal_progress(args.quiet))
-    save_cameras(args.output, result.cameras, force=args.force)
+    save_cameras(args.output, result.cameras, force=args.force, inputs=[args.board, args.truth])
     for problem in result.problems:
         print(f"warning: {problem}")
     errors = compare_cameras(result.cameras, truth) if truth else {}
@@ -131,11 +137,11 @@ def _calibrate(args: argparse.Namespace) -> int:
 def _track(args: argparse.Namespace) -> int:
     from usdjaw.capture.rig_layout import load_cameras, load_cubes
     from usdjaw.capture.track import TrackOptions, track
-    from usdjaw.io.atomic import check_outputs
-    from usdjaw.io.tracking_files import write_track_outputs
+    from usdjaw.io.tracking_files import check_track_outputs, write_track_outputs
 
     log = args.log or args.output.with_name(f"{args.output.stem}_quality.csv")
-    check_outputs([args.output, log], args.force)
+    inputs = [args.cameras, args.cubes]
+    check_track_outputs(args.output, log, args.force, inputs)
     if args.workers < 1:
         raise CaptureError(f"--workers must be >= 1, got {args.workers}")
     cameras = load_cameras(args.cameras)
@@ -143,7 +149,7 @@ def _track(args: argparse.Namespace) -> int:
     options = TrackOptions(photometric=not args.no_photometric)
     result = track(args.images, cameras, layout, args.neutral, options=options, workers=args.workers,
                    progress=terminal_progress(args.quiet))
-    write_track_outputs(result, layout, args.output, log, force=args.force)
+    write_track_outputs(result, layout, args.output, log, force=args.force, inputs=inputs)
     problems = result.notes + sorted({p for r in result.results for p in r.problems})
     for p in problems:
         print(f"warning: {p}")
@@ -153,8 +159,32 @@ def _track(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _ctrl_c_stops() -> Iterator[None]:
+    """Ctrl-C (SIGINT) raises KeyboardInterrupt even when this process was started with it ignored.
+
+    A process started in the background by a shell without job control (a
+    farm wrapper, a CI runner's ``cmd &``) inherits SIGINT ignored, and Python
+    then installs no handler for it: a SIGINT sent to the job was silently
+    dropped and the take tracked to the end with exit 0.
+    """
+    try:
+        previous = signal.getsignal(signal.SIGINT)
+        if previous == signal.SIG_IGN:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:  # not the main thread: the caller handles signals
+        yield
+        return
+    try:
+        yield
+    finally:
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(signal.SIGINT, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     def run(args: argparse.Namespace) -> int:
-        return {"render": _render, "calibrate": _calibrate, "track": _track}[args.command](args)
+        with _ctrl_c_stops():
+            return {"render": _render, "calibrate": _calibrate, "track": _track}[args.command](args)
 
     return run_command(build_parser, run, argv)

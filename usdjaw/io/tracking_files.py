@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,11 +20,26 @@ if TYPE_CHECKING:
     from usdjaw.capture.rig_layout import CubeLayout
     from usdjaw.capture.track import TrackResult
 
-__all__ = ["write_track_outputs"]
+__all__ = ["CORPUS_SUFFIXES", "LOG_SUFFIXES", "check_track_outputs", "write_track_outputs"]
+
+
+#: The file endings of the two outputs.
+CORPUS_SUFFIXES, LOG_SUFFIXES = (".npz",), (".csv",)
+
+
+def check_track_outputs(corpus_path: os.PathLike | str, log_path: os.PathLike | str, force: bool = False,
+                        inputs: Iterable[os.PathLike | str | None] = ()) -> None:
+    """Refuse, before any work, a corpus not ending in .npz, a log not ending in .csv, an output that is an
+    input, a folder or the other output, or (without ``force``) exists (:func:`usdjaw.io.atomic.check_outputs`)."""
+    inputs = list(inputs)
+    check_outputs([corpus_path, log_path], force, inputs=inputs)
+    check_outputs([corpus_path], True, suffixes=CORPUS_SUFFIXES)
+    check_outputs([log_path], True, suffixes=LOG_SUFFIXES)
 
 
 def write_track_outputs(result: TrackResult, layout: CubeLayout, corpus_path: os.PathLike | str,
-                        log_path: os.PathLike | str, force: bool = False) -> None:
+                        log_path: os.PathLike | str, force: bool = False,
+                        inputs: Iterable[os.PathLike | str | None] = ()) -> None:
     """Write the corpus and the quality log CSV of a tracked take.
 
     The corpus holds the world jaw poses ``poses`` (F, 4, 4), the world
@@ -38,8 +54,11 @@ def write_track_outputs(result: TrackResult, layout: CubeLayout, corpus_path: os
     layout : CubeLayout
         Names the cubes (the log's columns, in layout order).
     corpus_path, log_path : path
+        Ending in ``.npz`` and ``.csv``.
     force : bool
         Overwrite existing files.
+    inputs : iterable of path, optional
+        The take's input files, never overwritten.
 
     Raises
     ------
@@ -47,12 +66,17 @@ def write_track_outputs(result: TrackResult, layout: CubeLayout, corpus_path: os
         When no frame could be kept.
     OutputExistsError
         When an output exists and ``force`` is False.
+    OutputError
+        For a wrong suffix, an output that is an input or a folder, or one path for both.
     """
     if not len(result.frames):
         raise CaptureError(f"no frame has both bones tracked; nothing written to {corpus_path}")
-    check_outputs([corpus_path, log_path], force)
-    with atomic_outputs([corpus_path, log_path], force=force) as (tmp_corpus, tmp_log):
-        np.savez(tmp_corpus, poses=result.jaw_world, skull=result.skull, times=result.frames.astype(np.float64))
+    inputs = list(inputs)
+    check_track_outputs(corpus_path, log_path, force, inputs)
+    with atomic_outputs([corpus_path, log_path], force=force, inputs=inputs) as (tmp_corpus, tmp_log):
+        # Through an open file: np.savez given a name appends ".npz" to one that lacks it (in any case).
+        with open(tmp_corpus, "wb") as fh:
+            np.savez(fh, poses=result.jaw_world, skull=result.skull, times=result.frames.astype(np.float64))
         with open(tmp_log, "w", newline="", encoding="utf-8") as fh:
             writer = csv.writer(fh)
             header = ["frame", "status", "reason"]

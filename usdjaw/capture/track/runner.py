@@ -15,12 +15,17 @@ executor or the worker count.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import multiprocessing as mp
 import os
 import signal
+import sys
 import threading
 import uuid
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,11 +77,27 @@ def _tracker_for(context: TrackContext) -> Tracker:
     return tracker
 
 
+#: In a pool worker, the pid of the process that started it (None elsewhere): a worker whose parent is gone
+#: stops at the next frame instead of tracking for nobody.
+_PARENT: int | None = None
+
+#: Signals that stop a track; blocked while the pool starts its workers (see :func:`_signals_held`).
+_HELD = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+def _parent_gone() -> bool:
+    return _PARENT is not None and os.getppid() != _PARENT
+
+
 def read_frame(cameras: list[Camera], index: dict, frame: int) -> tuple[dict[str, np.ndarray | None], list[str]]:
     """A frame's images by camera name (None where missing, unreadable or of the wrong size) and the problems."""
     images, problems = {}, []
     for cam in cameras:
-        img, problem = read_grey(index.get(cam.name, {}).get(frame))
+        if cam.name not in index:
+            images[cam.name] = None
+            problems.append(f"camera {cam.name}: no image folder {cam.name}; view skipped")
+            continue
+        img, problem = read_grey(index[cam.name].get(frame))
         if problem is not None:
             problems.append(f"camera {cam.name}: {problem}")
         elif img.shape != (cam.height, cam.width):
@@ -107,8 +128,11 @@ def run_chunk(context: TrackContext, frames: list[int]) -> list[FrameResult]:
     # The next frame's PNGs are decoded while this one is tracked (OpenCV releases the GIL): decoding
     # costs about as much as tracking.
     with ThreadPoolExecutor(1) as reader:
-        pending = reader.submit(read_frame, tracker.cameras, context.index, frames[0])
+        with _signals_held():  # the reader thread inherits the mask: signals go to this (the main) thread
+            pending = reader.submit(read_frame, tracker.cameras, context.index, frames[0])
         for i, f in enumerate(frames):
+            if _parent_gone():  # the main process was killed (SIGKILL): nobody waits for these frames
+                os._exit(128 + signal.SIGTERM)
             images, problems = pending.result()
             if i + 1 < len(frames):
                 pending = reader.submit(read_frame, tracker.cameras, context.index, frames[i + 1])
@@ -116,37 +140,108 @@ def run_chunk(context: TrackContext, frames: list[int]) -> list[FrameResult]:
     return out
 
 
-def init_pool_worker() -> None:
-    """Initializer of the default process pool's workers: signals and OpenCV threads."""
+def init_pool_worker(parent: int | None = None) -> None:
+    """Initializer of the default process pool's workers: signals, parent death and OpenCV threads.
+
+    Parameters
+    ----------
+    parent : int, optional
+        The pid of the process that owns the pool: when it dies, even by
+        SIGKILL, the worker gets SIGTERM (Linux) and, everywhere, stops before
+        its next frame.
+    """
+    global _PARENT
     import cv2
 
+    # pyceres' glog installs a SIGTERM handler on import that prints a C++ stack trace: import it first so
+    # the handlers below win.
+    with contextlib.suppress(ImportError):
+        import pyceres  # noqa: F401
     # A terminal's Ctrl-C reaches the whole process group: the parent alone handles it, and ends the
-    # workers with SIGTERM, which pyceres' glog would otherwise answer with a stack trace on stderr.
+    # workers with SIGTERM.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    if parent is not None:
+        _PARENT = parent
+        _die_with_parent()
+    # The parent started this process with the stop signals blocked (so none could arrive before the
+    # lines above); one that is pending is now ignored (SIGINT) or ends the worker (SIGTERM).
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
     # The processes share the cores; OpenCV's own threads would only compete with them. (Not done in
     # process with one worker: that would leave the caller's OpenCV single-threaded.)
     cv2.setNumThreads(1)
 
 
+def _die_with_parent() -> None:
+    """Ask Linux for SIGTERM when the parent dies; exit now if it already has."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    if _parent_gone():  # died before the request: no signal will come
+        os._exit(128 + signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Block the stop signals in this thread while the pool starts its workers and threads.
+
+    The workers inherit the mask, so a Ctrl-C during their start-up cannot
+    raise in them before :func:`init_pool_worker` ignores it; the pool's
+    threads inherit it too, so a signal is always delivered to the thread
+    that handles it. A signal arriving meanwhile is kept pending, not lost:
+    it is delivered here when the block ends.
+    """
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
     """End a pool's workers now: a Ctrl-C or an error must not wait for the chunks still queued."""
+    for future in getattr(pool, "_pending_work_items", {}).values():
+        with contextlib.suppress(Exception):
+            future.future.cancel()
     if hasattr(pool, "terminate_workers"):  # Python >= 3.14
         pool.terminate_workers()
         return
     # Before 3.14 only the executor's private process table reaches them; the executor then finds its
     # pool broken and fails the queued chunks.
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):
-        proc.terminate()
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in procs:  # a worker still starting has the signal blocked only until its initializer ends
+        with contextlib.suppress(Exception):
+            proc.join(2.0)
+            if proc.is_alive():
+                proc.kill()
+
+
+#: How often the main thread wakes while it waits for chunks, to run Python's signal handlers promptly.
+_POLL_S = 0.2
 
 
 def _collect(futures: list[Future], task) -> list[FrameResult]:
-    results: list[FrameResult] = []
-    for future in futures:
-        res = future.result()
-        results.extend(res)
-        task.advance(len(res))
-    return results
+    done: dict[int, list[FrameResult]] = {}
+    pending = set(range(len(futures)))
+    by_future = {id(f): i for i, f in enumerate(futures)}
+    while pending:
+        finished, _ = wait([futures[i] for i in pending], timeout=_POLL_S, return_when=FIRST_COMPLETED)
+        for future in finished:
+            i = by_future[id(future)]
+            done[i] = future.result()
+            pending.discard(i)
+            task.advance(len(done[i]))
+    return [r for i in range(len(futures)) for r in done[i]]
 
 
 def track(
@@ -231,16 +326,23 @@ def track(
             finally:
                 _CACHE.entry = (None, None)  # the caller's thread keeps no tracker
         else:
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                                     initializer=init_pool_worker) as pool:
-                # Futures of our own rather than pool.map: map cancels the rest on an exception, which races
-                # with the executor failing them once the workers are stopped (InvalidStateError on 3.11).
-                futures = [pool.submit(run_chunk, context, c) for c in chunks]
-                try:
-                    results = _collect(futures, task)
-                except BaseException:
-                    _stop_workers(pool)
-                    raise
+            futures: list[Future] = []
+            try:
+                with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=init_pool_worker,
+                                         initargs=(os.getpid(),)) as pool:
+                    try:
+                        # Futures of our own rather than pool.map: map cancels the rest on an exception, which
+                        # races with the executor failing them once the workers are stopped (InvalidStateError
+                        # on 3.11). The workers start inside submit, with the stop signals held.
+                        with _signals_held():
+                            futures = [pool.submit(run_chunk, context, c) for c in chunks]
+                        results = _collect(futures, task)
+                    except BaseException:
+                        _stop_workers(pool)
+                        raise
+            except BrokenProcessPool:
+                raise CaptureError(f"{images}: a tracking worker process died (killed, or out of memory?); "
+                                   "nothing was written; rerun, with fewer --workers if memory is short") from None
     out = assemble(results, layout, neutral)
     if unknown:
         out.notes.append(f"{images}: image folders without a calibrated camera ignored: {', '.join(unknown)}")
