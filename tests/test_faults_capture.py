@@ -244,34 +244,26 @@ def _long_take(base: Path, work: Path, frames: int = 72) -> None:
             (dest / f"{f:06d}.png").symlink_to(cam_dir / f"{f % FRAMES:06d}.png")
 
 
-def _group(pgid: int) -> list[int]:
-    """Live (not zombie) processes of a process group, from /proc."""
+def _processes(field: int, value: int) -> list[int]:
+    """Live (not zombie) processes whose /proc stat field ``field`` (1 = parent pid, 2 = group) is ``value``."""
     found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
+    for entry in filter(str.isdigit, os.listdir("/proc")):
         try:
             stat = Path(f"/proc/{entry}/stat").read_text()
         except OSError:
             continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if fields[0] != "Z" and int(fields[2]) == pgid:
+        fields = stat[stat.rindex(")") + 2:].split()  # state, ppid, pgrp, ...
+        if fields[0] != "Z" and int(fields[field]) == value:
             found.append(int(entry))
     return found
 
 
+def _group(pgid: int) -> list[int]:
+    return _processes(2, pgid)
+
+
 def _children(pid: int) -> list[int]:
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            fields = stat[stat.rindex(")") + 2:].split()
-            if fields[0] != "Z" and int(fields[1]) == pid:
-                out.append(int(entry))
-    return out
+    return _processes(1, pid)
 
 
 def _start_track(work: Path):
@@ -382,23 +374,23 @@ def main() -> int:
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        root = tmp / "base"
+        root = Path(tmp) / "base"
         root.mkdir()
         base_dir = _make_base(root)
-        rows = []
+        counts = dict.fromkeys(("cases", "clear error", "traceback", "leftovers", "input changed", "wrong exit 0"), 0)
         for i, case in enumerate(CASES):
-            rows.append(attack(case, base_dir, tmp / f"case{i}"))
-            o = rows[-1]
-            flag = "ok" if o.clear and not (o.traceback or o.leftovers or o.changed or o.unexpected) else "FAIL"
-            last = (o.stderr.strip().splitlines() or [""])[-1][:150]
-            print(f"{flag:4} {case.id:40} exit {o.code:3}  {last}", flush=True)
-        print()
-        print("| cases | clear error | traceback | leftovers | input changed | wrong exit 0 |")
-        print("|---|---|---|---|---|---|")
-        print(f"| {len(rows)} | {sum(o.clear for o in rows)} | {sum(o.traceback for o in rows)} | "
-              f"{sum(bool(o.leftovers or o.unexpected) for o in rows)} | {sum(bool(o.changed) for o in rows)} | "
-              f"{sum(o.wrong_exit_0 for o in rows)} |")
+            o = attack(case, base_dir, Path(tmp) / f"case{i}")
+            bad = {"traceback": o.traceback, "leftovers": bool(o.leftovers or o.unexpected),
+                   "input changed": bool(o.changed), "wrong exit 0": o.wrong_exit_0}
+            counts["cases"] += 1
+            counts["clear error"] += o.clear
+            for key, value in bad.items():
+                counts[key] += value
+            tail = (o.stderr.strip().splitlines() or [""])[-1][:150]
+            print("ok  " if o.clear and not any(bad.values()) else "FAIL", f"{case.id:40} exit {o.code:3}  {tail}",
+                  flush=True)
+        print("\n| " + " | ".join(counts) + " |\n" + "|---" * len(counts) + "|\n| "
+              + " | ".join(str(v) for v in counts.values()) + " |")
     return 0
 
 
