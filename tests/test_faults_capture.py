@@ -24,6 +24,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_faults import GARBAGE, Case, _leftovers, _run, _snapshot, attack, edit_json, mkdir, write  # noqa: E402
+from test_faults import test_fault as _check_case  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -207,16 +208,7 @@ CASES = [
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_capture_fault(case, base, tmp_path):
-    out = attack(case, base, tmp_path / "work")
-    detail = f"{case.id}: exit {out.code}\n{out.stderr[-3000:]}"
-    assert not out.traceback, f"traceback or raw library error; {detail}"
-    assert out.code == case.code, detail
-    assert out.clear, f"message does not match {case.message!r} or outputs missing; {detail}"
-    assert not out.leftovers, f"left behind {out.leftovers}; {detail}"
-    assert not out.changed, f"inputs or previous outputs changed: {out.changed}; {detail}"
-    assert not out.unexpected, f"unexpected files written: {out.unexpected}; {detail}"
-    if case.code != 0:
-        assert len(out.stderr.strip().splitlines()) <= 3, f"not a short message; {detail}"
+    _check_case(case, base, tmp_path)  # the assertions of tests/test_faults.py
 
 
 def test_upper_case_npz_holds_the_poses(base, tmp_path):
