@@ -199,10 +199,20 @@ def test_ctrl_c_stops_the_workers_and_writes_nothing(moving, tmp_path):
         except OSError:  # EIO: the child has closed the terminal
             return ""
 
-    def read_all() -> str:
-        out, chunk = "", read(4096)
-        while chunk:
-            out, chunk = out + chunk, read(4096)
+    def read_all(limit_s: float = 60.0) -> str:
+        # Until the child closes the terminal, or a deadline: a hung child must fail the test, not hang it.
+        import select
+
+        out, deadline = "", time.perf_counter() + limit_s
+        while time.perf_counter() < deadline:
+            if not select.select([master], [], [], 0.5)[0]:
+                if proc.poll() is not None:
+                    break
+                continue
+            chunk = read(4096)
+            if not chunk:
+                break
+            out += chunk
         return out
 
     seen = ""

@@ -206,10 +206,12 @@ def _signals_held() -> Iterator[None]:
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """End a pool's workers now: a Ctrl-C or an error must not wait for the chunks still queued."""
-    for future in getattr(pool, "_pending_work_items", {}).values():
-        with contextlib.suppress(Exception):
-            future.future.cancel()
+    """End a pool's workers now: a Ctrl-C or an error must not wait for the chunks still queued.
+
+    The queued chunks' futures are not cancelled here: the executor fails them itself once it finds its
+    workers gone, and on 3.11 its manager thread raised InvalidStateError (a traceback on the user's
+    terminal) when it tried to fail a future that was already cancelled.
+    """
     if hasattr(pool, "terminate_workers"):  # Python >= 3.14
         pool.terminate_workers()
         return
@@ -224,6 +226,13 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
             proc.join(2.0)
             if proc.is_alive():
                 proc.kill()
+    # The call queue's feeder thread may be blocked writing a queued chunk into the pipe of workers that
+    # are gone; at exit multiprocessing joins that thread, and the process hung there forever (seen
+    # after a Ctrl-C: the main thread in Queue._finalize_join, the feeder in Connection._send).
+    queue = getattr(pool, "_call_queue", None)
+    if queue is not None:
+        with contextlib.suppress(Exception):
+            queue.cancel_join_thread()
 
 
 #: How often the main thread wakes while it waits for chunks, to run Python's signal handlers promptly.
