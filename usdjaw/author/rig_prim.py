@@ -16,18 +16,36 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdSkel, Vt
 
-from usdjaw._version import __version__
 from usdjaw.author.convert import gf_matrix, numpy_matrix, numpy_points, vec3d_array
 from usdjaw.author.stage import millimetres_per_unit
-from usdjaw.errors import InputError, UsdjawError
+from usdjaw.errors import InputError
 from usdjaw.schema import JAW_RIG_TYPE, require_schema
-from usdjaw.solve.envelope import _PIN_TOL, MIN_INTERVALS
-from usdjaw.solve.transforms import RIGID_TOLERANCE, rigidity_error
+from usdjaw.author.rig_rules import (  # noqa: F401 -- the names are re-exported for readers of the prim
+    ANTERIOR,
+    CENTERS,
+    FRAME,
+    JOINT,
+    MANDIBLE,
+    MIDDLE,
+    POSTERIOR,
+    REFERENCE_POINT,
+    RESOLUTION,
+    SCHEMA_VERSION,
+    SIGMAS,
+    SKELETON,
+    SUPPORTED_SCHEMA_VERSIONS,
+    VERSION,
+    WEIGHTS,
+    RigProblem,
+    data_problems,
+    schema_version_problem,
+    stored_problems,
+)
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -44,32 +62,9 @@ __all__ = [
     "read_rig_skeleton",
 ]
 
-#: Version of the JawRig data layout this usdjaw writes.
-SCHEMA_VERSION = 1
-
-#: Versions this usdjaw can read.
-SUPPORTED_SCHEMA_VERSIONS = (1,)
-
-#: Smallest RBF width, as a fraction of the jaw's reach (reference point to frame origin).
-MIN_SIGMA_OF_REACH = 1e-3
-
 #: The jaw joint's path in the skeleton written by :mod:`usdjaw.author.character`.
 DEFAULT_JOINT = "skull/jaw"
 
-# Attribute and relationship names (the schema's).
-VERSION = "jaw:schemaVersion"
-FRAME = "jaw:frame"
-REFERENCE_POINT = "jaw:referencePoint"
-RESOLUTION = "jaw:envelope:resolution"
-POSTERIOR = "jaw:envelope:posterior"
-ANTERIOR = "jaw:envelope:anterior"
-MIDDLE = "jaw:envelope:middle"
-CENTERS = "jaw:rbf:centers"
-SIGMAS = "jaw:rbf:sigmas"
-WEIGHTS = "jaw:rbf:weights"
-SKELETON = "jaw:skeleton"
-JOINT = "jaw:joint"
-MANDIBLE = "jaw:mandible"
 
 # customData key of the provenance dictionary, and its entries.
 _PROVENANCE = "usdjaw"
@@ -145,148 +140,6 @@ def _shaped(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     return arr
 
 
-class RigProblem(NamedTuple):
-    """One thing wrong with a JawRig prim's data."""
-
-    rule: str
-    """Which check: ``authored``, ``types``, ``finite``, ``sizes``, ``sigmas``, ``sheets``, ``frame`` or ``poses``."""
-    attribute: str
-    """The attribute at fault."""
-    message: str
-
-
-# ----------------------------------------------------------------------------- checks
-def _data_problems(
-    frame: np.ndarray,
-    resolution: tuple[int, int],
-    arrays: Mapping[str, np.ndarray],
-) -> list[RigProblem]:
-    """Problems of a rig's data (mm), as stored: ``arrays`` maps attribute names to flat arrays.
-
-    One list for writers, readers and the validator, so that what
-    :func:`define_jaw_rig` writes, :func:`read_jaw_rig` accepts and
-    ``usdjaw validate`` passes are the same thing.
-    """
-    problems: list[RigProblem] = []
-    for name, arr in {FRAME: frame, **arrays}.items():
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            problems.append(RigProblem("finite", name, f"has {int(bad.sum())} NaN or infinite values"))
-    if np.isfinite(frame).all() and np.max(rigidity_error(frame)) > RIGID_TOLERANCE:
-        problems.append(
-            RigProblem("frame", FRAME, "is not a rigid transform (rotation plus translation); it must be the jaw frame C")
-        )
-
-    ny, nx = resolution
-    nodes = (ny + 1) * (nx + 1)
-    sheets_ok = min(ny, nx) >= MIN_INTERVALS
-    if not sheets_ok:
-        problems.append(
-            RigProblem("sizes", RESOLUTION, f"is ({ny}, {nx}); the envelope needs at least {MIN_INTERVALS} intervals each way")
-        )
-    for name in (POSTERIOR, ANTERIOR):
-        if sheets_ok and len(arrays[name]) != nodes:
-            sheets_ok = False
-            problems.append(
-                RigProblem("sizes", name, f"has {len(arrays[name])} points; resolution ({ny}, {nx}) needs (ny + 1) * (nx + 1) = {nodes}")
-            )
-    if sheets_ok and len(arrays[MIDDLE]) % nodes:
-        sheets_ok = False
-        problems.append(
-            RigProblem("sizes", MIDDLE, f"has {len(arrays[MIDDLE])} points, not a whole number of {nodes}-point sheets")
-        )
-    n = len(arrays[CENTERS])
-    if n == 0:
-        problems.append(RigProblem("sizes", CENTERS, "is empty; the manifold map needs at least one centre"))
-    if len(arrays[SIGMAS]) != n:
-        problems.append(RigProblem("sizes", SIGMAS, f"has {len(arrays[SIGMAS])} values for {n} centres"))
-    elif np.any(arrays[SIGMAS] <= 0):
-        bad = np.flatnonzero(arrays[SIGMAS] <= 0)
-        problems.append(
-            RigProblem("sigmas", SIGMAS, f"has {len(bad)} widths that are not positive (first: index {bad[0]}, {arrays[SIGMAS][bad[0]]:g})")
-        )
-    elif np.isfinite(arrays[SIGMAS]).all() and np.isfinite(frame).all() and np.isfinite(arrays[REFERENCE_POINT]).all():
-        # Far below any fitted width (3-7 mm on a 95 mm jaw), 1 / sigma^2 overflows
-        # and the map poses NaN; a thousandth of the jaw's reach is the floor.
-        floor = MIN_SIGMA_OF_REACH * float(np.linalg.norm(arrays[REFERENCE_POINT] - frame[:3, 3]))
-        if np.any(arrays[SIGMAS] < floor):
-            bad = np.flatnonzero(arrays[SIGMAS] < floor)
-            problems.append(RigProblem(
-                "sigmas", SIGMAS, f"has {len(bad)} widths below {floor:.3g} mm, a thousandth of the jaw's reach "
-                f"(first: index {bad[0]}, {arrays[SIGMAS][bad[0]]:g}); the map cannot be evaluated, refit the rig"))
-    if len(arrays[WEIGHTS]) != 6 * n:
-        problems.append(
-            RigProblem("sizes", WEIGHTS, f"has {len(arrays[WEIGHTS])} values; {n} centres need 6 * N = {6 * n} (N x 6, row-major)")
-        )
-
-    if sheets_ok and not any(p.rule == "finite" for p in problems):
-        sheets = np.concatenate([arrays[POSTERIOR], arrays[MIDDLE], arrays[ANTERIOR]]).reshape(-1, ny + 1, nx + 1, 3)
-        names = [POSTERIOR, *[MIDDLE] * (len(sheets) - 2), ANTERIOR]
-        # Every last-row node must be B (the posterior sheet's first), within the
-        # tolerance of usdjaw.solve.envelope.Envelope, which would refuse the sheets.
-        spread = np.abs(sheets[:, -1] - sheets[0, -1, 0]).max(axis=(1, 2))
-        tolerance = _PIN_TOL * max(1.0, float(np.abs(sheets).max()))
-        for name in dict.fromkeys(names):
-            worst = max(float(spread[i]) for i, n in enumerate(names) if n == name)
-            if worst > tolerance:
-                problems.append(
-                    RigProblem(
-                        "sheets",
-                        name,
-                        f"has a last row (sy = 1) that is not the single bottom point B: its nodes are up to {worst:.3g} mm from it",
-                    )
-                )
-    if not problems:
-        problems += _posing_problems(frame, resolution, arrays)
-    return problems
-
-
-def _posing_problems(frame: np.ndarray, resolution: tuple[int, int], arrays: Mapping[str, np.ndarray]) -> list[RigProblem]:
-    """The rig evaluated on a lattice of sliders: every pose finite and rigid, or the attribute to blame.
-
-    So that a rig the rules pass always poses: 5^3 slider values, ~1 ms.
-    """
-    from usdjaw.solve.empirical import EmpiricalJawRig
-    from usdjaw.solve.envelope import Envelope
-    from usdjaw.solve.manifold import RBFManifold
-
-    ny, nx = resolution
-    grid = (ny + 1, nx + 1, 3)
-    try:
-        envelope = Envelope(arrays[POSTERIOR].reshape(grid), arrays[ANTERIOR].reshape(grid),
-                            arrays[MIDDLE].reshape(-1, *grid) if len(arrays[MIDDLE]) else None)
-    except (ValueError, UsdjawError) as exc:
-        return [RigProblem("sheets", POSTERIOR, f"do not form an envelope ({exc})")]
-    try:
-        manifold = RBFManifold(arrays[CENTERS], arrays[SIGMAS], arrays[WEIGHTS].reshape(-1, 6))
-    except (ValueError, UsdjawError) as exc:
-        return [RigProblem("poses", WEIGHTS, f"do not form an RBF map ({exc})")]
-    rig = EmpiricalJawRig(frame=frame, reference_point=arrays[REFERENCE_POINT], envelope=envelope, manifold=manifold)
-    lattice = np.stack(np.meshgrid(*[np.linspace(0.0, 1.0, 5)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    with np.errstate(all="ignore"):
-        poses = rig.pose_from_sliders(lattice)
-    finite = np.isfinite(poses).all(axis=(1, 2))
-    if not finite.all():
-        at = lattice[np.flatnonzero(~finite)[0]].tolist()
-        return [RigProblem("poses", WEIGHTS, f"with {SIGMAS} and {CENTERS} pose the jaw with NaN or infinite "
-                           f"values (first at sliders {at}); refit the rig")]
-    if np.max(rigidity_error(poses)) > RIGID_TOLERANCE:
-        return [RigProblem("poses", WEIGHTS, "pose the jaw with non-rigid transforms; refit the rig")]
-    return []
-
-
-def schema_version_problem(prim: Usd.Prim) -> str | None:
-    """Why this usdjaw cannot read ``prim``'s JawRig schema version (without the prim path), or None when it can."""
-    version = prim.GetAttribute(VERSION).Get()
-    if version in SUPPORTED_SCHEMA_VERSIONS:
-        return None
-    supported = ", ".join(map(str, SUPPORTED_SCHEMA_VERSIONS))
-    return (
-        f"JawRig schema version {version} is not one this usdjaw "
-        f"({__version__}) reads ({supported}); use the usdjaw that wrote it, or a newer one"
-    )
-
-
 # ----------------------------------------------------------------------------- prims
 def is_jaw_rig(prim: Usd.Prim) -> bool:
     """Whether ``prim`` is a valid prim of type JawRig (or derived from it)."""
@@ -323,35 +176,6 @@ def _stored_arrays(prim: Usd.Prim, scale: float) -> tuple[np.ndarray, tuple[int,
     return frame, (int(ny), int(nx)), arrays
 
 
-#: The data attributes a rig cannot be posed without (``jaw:envelope:middle`` is optional).
-REQUIRED = (FRAME, REFERENCE_POINT, RESOLUTION, POSTERIOR, ANTERIOR, CENTERS, SIGMAS, WEIGHTS)
-
-
-def _stored_problems(prim: Usd.Prim) -> list[RigProblem]:
-    """Data attributes that are not authored, or authored with another type than the schema's.
-
-    A deleted ``jaw:frame`` reads as the schema's fallback (the identity) and
-    poses the jaw millimetres off; a hand-edited type cannot be read at all.
-    """
-    definition = prim.GetPrimDefinition()
-    problems = []
-    # jaw:schemaVersion too: its fallback is the current version, but declared (even without a value) as
-    # a double it is a type mismatch usdValidation reports, so the rig must not load either.
-    for name in (*REQUIRED, MIDDLE, VERSION):
-        attr = prim.GetAttribute(name)
-        want = definition.GetAttributeDefinition(name).GetTypeName()
-        # The composed type name is the schema's whatever a layer says: the
-        # strongest spec tells what was authored (a hand edit to double).
-        authored = [str(spec.typeName) for spec in attr.GetPropertyStack() if spec.typeName] if attr else []
-        if authored and authored[0] != str(want):
-            problems.append(RigProblem("types", name, f"is authored as {authored[0]}, but the JawRig schema "
-                                       f"says {want}; restore the file usdjaw wrote, or refit"))
-        elif (not attr or not attr.HasAuthoredValue()) and name not in (MIDDLE, VERSION):
-            problems.append(RigProblem("authored", name, "is not authored; the rig cannot pose the jaw without "
-                                       "it (restore the file usdjaw wrote, or refit)"))
-    return problems
-
-
 def jaw_rig_problems(prim: Usd.Prim) -> list[RigProblem]:
     """What is wrong with a JawRig prim's data (not its relationships; see :mod:`usdjaw.author.validate`).
 
@@ -365,11 +189,11 @@ def jaw_rig_problems(prim: Usd.Prim) -> list[RigProblem]:
     version = schema_version_problem(prim)
     if version:
         raise InputError(f"{prim.GetPath()}: {version}")
-    problems = _stored_problems(prim)
+    problems = stored_problems(prim)
     if problems:
         return problems
     frame, resolution, arrays = _stored_arrays(prim, millimetres_per_unit(prim.GetStage()))
-    return _data_problems(frame, resolution, arrays)
+    return data_problems(frame, resolution, arrays)
 
 
 def _plain(value: Any, key: str) -> Any:
@@ -448,7 +272,7 @@ def define_jaw_rig(
         SIGMAS: data.sigmas,
         WEIGHTS: data.weights.reshape(-1),
     }
-    problems = _data_problems(data.frame, (ny, nx), arrays)
+    problems = data_problems(data.frame, (ny, nx), arrays)
     if problems:
         raise InputError(
             f"cannot write the JawRig at {path}: " + "; ".join(f"{p.attribute} {p.message}" for p in problems)

@@ -64,12 +64,13 @@ from usdjaw.errors import InputError
 from usdjaw.solve import envelope_inverse, envelope_project, envelope_voxels
 from usdjaw.solve.envelope_spline import FIRST_ORDERS, PiecewiseVolume, in_cube, spline_basis
 
-__all__ = ["Envelope", "MIN_INTERVALS", "spline_basis"]
+__all__ = ["Envelope", "MIN_INTERVALS", "PIN_TOLERANCE", "spline_basis"]
 
 #: Fewest grid intervals along sx and sy: the cubic spline needs four nodes.
 MIN_INTERVALS = 3
 
-_PIN_TOL = 1e-9  # relative: how far the bottom-row nodes may differ from one another
+#: Relative: how far the bottom-row nodes may differ from one another.
+PIN_TOLERANCE = 1e-9
 _GAUSS_POINTS = 5  # per cell and axis: exact for det J of a tricubic cell (degree <= 9 per axis)
 _VOXEL_AFTER = 200_000  # points asked about after which the grid is built: it costs about as many inverses
 
@@ -132,7 +133,7 @@ class Envelope:
             raise InputError(f"Envelope sheets need at least {MIN_INTERVALS + 1} rows and columns; got {post.shape[:2]}")
         bottom = grid[:, -1].reshape(-1, 3)
         spread = np.abs(bottom - bottom[0]).max()
-        if spread > _PIN_TOL * max(1.0, np.abs(grid).max()):
+        if spread > PIN_TOLERANCE * max(1.0, np.abs(grid).max()):
             raise InputError(
                 f"Envelope: the last row (sy = 1) of every sheet must be the single bottom point B; its nodes "
                 f"differ by up to {spread:.3g} mm. Set them all to B"
