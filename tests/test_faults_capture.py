@@ -136,7 +136,7 @@ CASES = [
     Case("track/cubes-tag-999", TRACK + OUT, cube(lambda d: d["cubes"][1]["faces"].__setitem__("+z", 999)),
          message=r"cubes\.json.*skull_right.*\+z.*999.*dictionary"),
     Case("track/cubes-duplicate-tag", TRACK + OUT, cube(lambda d: d["cubes"][2]["faces"].__setitem__("-x", 0)),
-         message=r"cubes\.json.*tag id 0.*twice"),
+         message=r"cubes\.json.*tag id is used twice: 0 on"),
     Case("track/cubes-tag-string", TRACK + OUT, cube(lambda d: d["cubes"][0]["faces"].__setitem__("+x", "0")),
          message=r"cubes\.json.*skull_left.*\+x"),
     Case("track/cubes-size-string", TRACK + OUT, cube(lambda d: d.__setitem__("cube_size_mm", "10")),

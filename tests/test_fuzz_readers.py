@@ -471,20 +471,23 @@ def mutated_poses(draw, base):
             parent = _get(data, path[:-1])
             del parent[path[-1]]
         elif op == "replace":
-            value = draw(replacement_values | json_values)
+            value = copy.deepcopy(draw(replacement_values | json_values))
             if path:
                 _get(data, path[:-1])[path[-1]] = value
             else:
                 data = value
         elif op == "extra" and isinstance(_get(data, path), dict):
-            _get(data, path)[draw(st.sampled_from(["extra", "sliders", "transform", "chin", "landmarks", "name"]))] = draw(replacement_values)
+            _get(data, path)[draw(st.sampled_from(["extra", "sliders", "transform", "chin", "landmarks", "name"]))] = (
+                copy.deepcopy(draw(replacement_values)))
         elif op == "duplicate" and isinstance(data, dict) and isinstance(data.get("poses"), list) and data["poses"]:
             data["poses"].append(copy.deepcopy(draw(st.sampled_from(data["poses"]))))
         elif op == "transform" and isinstance(data, dict) and isinstance(data.get("poses"), list) and data["poses"]:
             pose = draw(st.sampled_from(data["poses"]))
             if isinstance(pose, dict):
-                pose["transform"] = draw(st.sampled_from([MIRROR, SCALED, SHEARED, HUGE_T, np.eye(4).tolist(),
-                                                          sum(np.eye(4).tolist(), [])]))
+                # A copy: later steps edit the document in place, and must not edit the shared constants.
+                pose["transform"] = copy.deepcopy(draw(st.sampled_from([MIRROR, SCALED, SHEARED, HUGE_T,
+                                                                        np.eye(4).tolist(),
+                                                                        sum(np.eye(4).tolist(), [])])))
                 if draw(st.booleans()):
                     pose.pop("landmarks", None)
         elif op == "units" and isinstance(data, dict):

@@ -493,7 +493,7 @@ def load_cubes(path: os.PathLike | str) -> CubeLayout:
     for c in layout.cubes:
         for face, tag in c.faces.items():
             if tag in owner:
-                raise CaptureError(f"{path}: tag id {tag} is used twice ({owner[tag]} and cube {c.name} face {face}); "
+                raise CaptureError(f"{path}: tag id is used twice: {tag} on {owner[tag]} and cube {c.name} face {face}; "
                                    "every face needs its own id")
             owner[tag] = f"cube {c.name} face {face}"
     for bone in ("skull", "jaw"):
