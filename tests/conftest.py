@@ -34,6 +34,12 @@ SLOW_TESTS = {
     "tests/test_empirical.py::test_held_out_take_accuracy": "8 s a subject",
     "tests/test_capture_track.py::test_ctrl_c_stops_the_workers_and_writes_nothing": "5 s",
     "tests/test_blender.py": "Blender in its own process",
+    "tests/test_fuzz_readers.py": "25 s of hypothesis examples over every reader",
+    "tests/test_capture_track.py::test_roi_detection_falls_back_when_a_cube_jumps": "3 s",
+    "tests/test_capture_track.py::test_results_do_not_depend_on_the_worker_count": "3 s",
+    "tests/test_rig_speed_paths.py::test_the_grid_is_built_only_after_many_queries": "4.4 s",
+    "tests/test_validate.py::test_validate_command": "4 s",
+    "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
 }
 
 
