@@ -409,13 +409,18 @@ def _mount_tmpfs(where: Path, size: str) -> bool:
     return ok
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    where = tmp_path / "disk"
-    if os.geteuid() != 0 or not _mount_tmpfs(where, "8k"):
+def _tmpfs(where: Path, size: str):
+    """A tmpfs of ``size`` mounted at ``where`` for the test, unmounted after it."""
+    if os.geteuid() != 0 or not _mount_tmpfs(where, size):
         pytest.skip("needs root to mount a small tmpfs")
     yield where
     subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """Less free space than usdjaw asks for before it starts (atomic.MIN_FREE_BYTES)."""
+    yield from _tmpfs(tmp_path / "disk", "8k")
 
 
 def test_a_full_disk_is_a_clear_error(base, tmp_path, small_disk):
@@ -430,11 +435,8 @@ def test_a_full_disk_is_a_clear_error(base, tmp_path, small_disk):
 
 @pytest.fixture
 def medium_disk(tmp_path):
-    where = tmp_path / "disk2"
-    if os.geteuid() != 0 or not _mount_tmpfs(where, "2m"):
-        pytest.skip("needs root to mount a small tmpfs")
-    yield where
-    subprocess.run(["umount", "-l", str(where)], check=False)
+    """Enough free space to start, not enough for the output."""
+    yield from _tmpfs(tmp_path / "disk2", "2m")
 
 
 def test_a_disk_that_fills_while_writing_is_a_clear_error(base, tmp_path, medium_disk):

@@ -6,14 +6,14 @@ Every command writes through :func:`atomic_outputs`:
    (without ``force``), that is a folder, whose folder cannot be written, or
    that is (or links to) one of the command's inputs.
 2. The writers fill temporary files in the output's own folder, named
-   ``.NAME.usdjaw-tmp-PID-XXXX.SUFFIX`` so that they keep the suffix (USD's
+   ``.NAME.usdjaw-tmp-PID-RANDOM.SUFFIX`` so that they keep the suffix (USD's
    writers dispatch on it) and are recognisable as usdjaw's.
 3. On success the temporaries are published together. Without ``force`` each
    is hard-linked to its final name, which fails instead of replacing a file
    another process created meanwhile (two writers started together: the
    second gets :class:`OutputExistsError` and the first result survives).
    With ``force`` an existing output is first moved aside to
-   ``.NAME.usdjaw-old-PID-XXXX``; if any output cannot be placed, the ones
+   ``.NAME.usdjaw-old-PID-RANDOM``; if any output cannot be placed, the ones
    already placed are removed and the moved ones restored.
 4. An exception, Ctrl-C or SIGTERM inside the block removes the temporaries.
    Only SIGKILL can leave them; the next run that writes the same output (or
