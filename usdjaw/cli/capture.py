@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import signal
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -159,32 +157,8 @@ def _track(args: argparse.Namespace) -> int:
     return 0
 
 
-@contextlib.contextmanager
-def _ctrl_c_stops() -> Iterator[None]:
-    """Ctrl-C (SIGINT) raises KeyboardInterrupt even when this process was started with it ignored.
-
-    A process started in the background by a shell without job control (a
-    farm wrapper, a CI runner's ``cmd &``) inherits SIGINT ignored, and Python
-    then installs no handler for it: a SIGINT sent to the job was silently
-    dropped and the take tracked to the end with exit 0.
-    """
-    try:
-        previous = signal.getsignal(signal.SIGINT)
-        if previous == signal.SIG_IGN:
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-    except ValueError:  # not the main thread: the caller handles signals
-        yield
-        return
-    try:
-        yield
-    finally:
-        with contextlib.suppress(ValueError, TypeError):
-            signal.signal(signal.SIGINT, previous)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     def run(args: argparse.Namespace) -> int:
-        with _ctrl_c_stops():
-            return {"render": _render, "calibrate": _calibrate, "track": _track}[args.command](args)
+        return {"render": _render, "calibrate": _calibrate, "track": _track}[args.command](args)
 
     return run_command(build_parser, run, argv)

@@ -48,11 +48,17 @@ def last_signal() -> int:
 
 @contextlib.contextmanager
 def stop_signals() -> Iterator[None]:
-    """Within the block, SIGTERM and SIGHUP raise KeyboardInterrupt like Ctrl-C.
+    """Within the block, SIGTERM and SIGHUP raise KeyboardInterrupt like Ctrl-C, and Ctrl-C always does.
 
     pyceres is imported first: its glog installs a failure handler for SIGTERM
     on import that prints a C++ stack trace and kills the process, skipping
     every clean-up; the handler installed after it wins.
+
+    A process started in the background by a shell without job control (a
+    farm wrapper, a CI runner's ``cmd &``) inherits SIGINT ignored, and Python
+    then installs no handler for it: a SIGINT sent to the job was silently
+    dropped (a pooled ``capture track`` ran to the end and exited 0). The
+    default handler is put back for the command's run.
     """
     with contextlib.suppress(ImportError):
         import pyceres  # noqa: F401
@@ -61,6 +67,8 @@ def stop_signals() -> Iterator[None]:
     try:
         for sig in STOP_SIGNALS:
             previous[sig] = signal.signal(sig, _on_stop_signal)
+        if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+            previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
     except ValueError:  # not the main thread: the caller handles signals
         pass
     try:
