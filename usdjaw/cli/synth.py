@@ -6,9 +6,11 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS
+from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS, RANDOM_SUBJECT
+from usdjaw.capture.synthetic.family import KINDS
 from usdjaw.capture.synthetic.subject import SUBJECT_FILES, make_subject, write_subject
 from usdjaw.cli.common import run_command
+from usdjaw.errors import InputError
 from usdjaw.io.atomic import check_outputs
 
 __all__ = ["build_parser", "main"]
@@ -19,10 +21,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="usdjaw synth",
         description="Simulate a capture session of a synthetic subject (a kinematic TMJ model) and write "
-        f"{', '.join(SUBJECT_FILES.values())}. Presets: {presets}.",
+        f"{', '.join(SUBJECT_FILES.values())}. Presets: {presets}. '--subject {RANDOM_SUBJECT} --seed N' "
+        "instead draws an anatomy of the synthetic family from documented ranges (docs/design-notes.md"
+        "#synthetic-subject); --kind creature scales it up to 3x per axis.",
     )
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--subject", default=DEFAULT_SUBJECT, choices=sorted(PRESETS), help="preset")
+    parser.add_argument(
+        "--subject",
+        default=DEFAULT_SUBJECT,
+        choices=[*sorted(PRESETS), RANDOM_SUBJECT],
+        help=f"preset (default {DEFAULT_SUBJECT}), or {RANDOM_SUBJECT}: an anatomy drawn with --seed",
+    )
+    parser.add_argument(
+        "--kind",
+        choices=KINDS,
+        help=f"with --subject {RANDOM_SUBJECT} only: draw a human (default) or a scaled creature",
+    )
     parser.add_argument("--frames", type=int, default=9000, help="corpus frames (default 9000)")
     parser.add_argument("--take-frames", type=int, help="held-out take frames (default: a quarter, 240-1200)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -33,13 +47,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.kind is not None and args.subject != RANDOM_SUBJECT:
+        raise InputError(
+            f"--kind applies only to --subject {RANDOM_SUBJECT}; drop --kind or use --subject {RANDOM_SUBJECT}"
+        )
     check_outputs([args.out / name for name in SUBJECT_FILES.values()], args.force)
     subject = make_subject(
-        args.subject, args.frames, args.seed, take_frames=args.take_frames, noise=not args.no_noise
+        args.subject, args.frames, args.seed, take_frames=args.take_frames, noise=not args.no_noise, kind=args.kind
     )
     paths = write_subject(subject, args.out, force=args.force)
     if not args.quiet:
-        print(f"{args.subject}: {args.frames} corpus frames, {len(subject.take.poses)} take frames -> {args.out}")
+        print(f"{subject.anatomy.name}: {args.frames} corpus frames, {len(subject.take.poses)} take frames -> {args.out}")
         for role, path in paths.items():
             print(f"  {role:<12} {path}")
     return 0

@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields
 
 from usdjaw.errors import InputError
 
-__all__ = ["Anatomy", "PRESETS", "DEFAULT_SUBJECT", "get_anatomy"]
+__all__ = ["Anatomy", "PRESETS", "DEFAULT_SUBJECT", "RANDOM_SUBJECT", "get_anatomy"]
 
 
 @dataclass(frozen=True)
@@ -242,17 +242,41 @@ PRESETS: dict[str, Anatomy] = {
 DEFAULT_SUBJECT = "human_a"
 
 
-def get_anatomy(name: str) -> Anatomy:
-    """Return the preset called ``name``.
+RANDOM_SUBJECT = "random"  #: the name that draws an anatomy of the family (:mod:`.family`) instead of a preset
+
+
+def get_anatomy(name: str, seed: int | None = None, kind: str | None = None) -> Anatomy:
+    """Return the preset called ``name``, or a random anatomy of the family for ``"random"``.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`PRESETS`, or ``"random"``.
+    seed : int, optional
+        Only with ``"random"`` (required there): seeds the draw (:func:`.family.random_anatomy`).
+    kind : {"human", "creature"}, optional
+        Only with ``"random"``; default ``"human"``.
 
     Raises
     ------
     InputError
-        If ``name`` is not a preset; the message lists the valid names.
+        If ``name`` is neither a preset nor ``"random"`` (the message lists the valid names), if
+        ``seed`` is missing for ``"random"``, or if ``seed`` / ``kind`` is given with a preset.
     """
+    if name == RANDOM_SUBJECT:
+        if seed is None:
+            raise InputError("synthetic subject 'random' needs a seed (get_anatomy('random', seed=N))")
+        from usdjaw.capture.synthetic.family import random_anatomy  # family builds on this module
+
+        return random_anatomy(seed, "human" if kind is None else kind)
     try:
-        return PRESETS[name]
+        anatomy = PRESETS[name]
     except (KeyError, TypeError):
         raise InputError(
-            f"unknown synthetic subject {name!r}; choose one of {', '.join(sorted(PRESETS))}"
+            f"unknown synthetic subject {name!r}; choose one of {', '.join(sorted(PRESETS))} or {RANDOM_SUBJECT}"
         ) from None
+    if seed is not None or kind is not None:
+        raise InputError(
+            f"synthetic subject {name!r} is a preset: seed and kind only apply to subject {RANDOM_SUBJECT!r}"
+        )
+    return anatomy

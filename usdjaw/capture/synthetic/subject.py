@@ -7,13 +7,14 @@ reads them exactly as it would read a real capture.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
 from usdjaw._version import __version__
-from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS, Anatomy, get_anatomy
+from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS, RANDOM_SUBJECT, Anatomy, get_anatomy
+from usdjaw.capture.synthetic.family import KINDS, draw_anatomy
 from usdjaw.capture.synthetic.meshes import mandible_mesh, skull_mesh
 from usdjaw.capture.synthetic.motion import Motion, add_measurement_noise, corpus_motion, take_motion
 from usdjaw.capture.synthetic.tmj import TMJModel
@@ -65,6 +66,8 @@ class SyntheticSubject:
     take : Motion
         Held-out, noise-free take.
     mandible, skull : trimesh.Trimesh
+    family : dict, optional
+        For a random subject, the draw (:meth:`.family.FamilyDraw.as_dict`); None for a preset.
     """
 
     anatomy: Anatomy
@@ -75,6 +78,7 @@ class SyntheticSubject:
     take: Motion
     mandible: object = field(repr=False)
     skull: object = field(repr=False)
+    family: dict | None = None
 
     @property
     def landmarks(self) -> Landmarks:
@@ -98,21 +102,26 @@ def make_subject(
     *,
     take_frames: int | None = None,
     noise: bool = True,
+    kind: str | None = None,
 ) -> SyntheticSubject:
-    """Simulate a capture session of a preset subject.
+    """Simulate a capture session of a preset or a random subject.
 
     Parameters
     ----------
     name : str
-        A preset of :data:`usdjaw.capture.synthetic.anatomy.PRESETS`.
+        A preset of :data:`usdjaw.capture.synthetic.anatomy.PRESETS`, or ``"random"``: an anatomy
+        of the family (:mod:`usdjaw.capture.synthetic.family`) drawn with ``seed``.
     frames : int
         Corpus length.
     seed : int
-        Corpus, take and noise draw from independent streams of this seed.
+        Corpus, take and noise draw from independent streams of this seed (and a random
+        subject's anatomy from ``np.random.default_rng(seed)``).
     take_frames : int, optional
         Held-out take length (default :func:`default_take_frames`).
     noise : bool
         Add measurement noise to the corpus.
+    kind : {"human", "creature"}, optional
+        Only with ``name="random"`` (default ``"human"``).
 
     Returns
     -------
@@ -122,7 +131,16 @@ def make_subject(
         raise InputError(f"frames must be a whole number >= 60, got {frames}")
     if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**63:
         raise InputError(f"seed must be a whole number from 0 to 2**63 - 1, got {seed}")
-    anatomy = get_anatomy(name)
+    family = None
+    if name == RANDOM_SUBJECT:
+        if kind is not None and kind not in KINDS:
+            raise InputError(f"kind must be one of {', '.join(KINDS)} for subject {RANDOM_SUBJECT!r}; got {kind!r}")
+        drawn = draw_anatomy(int(seed), "human" if kind is None else kind)
+        anatomy, family = drawn.anatomy, drawn.as_dict()
+    else:
+        if kind is not None:
+            raise InputError(f"kind applies only to subject {RANDOM_SUBJECT!r}; {name!r} is a preset (drop kind)")
+        anatomy = get_anatomy(name)
     model = TMJModel(anatomy)
     take_frames = default_take_frames(frames) if take_frames is None else take_frames
     corpus = corpus_motion(model, int(frames), np.random.default_rng([seed, 0]))
@@ -141,6 +159,7 @@ def make_subject(
         take=take,
         mandible=mandible_mesh(*args),
         skull=skull_mesh(*args),
+        family=family,
     )
 
 
@@ -185,7 +204,7 @@ def _extremal_document(subject: SyntheticSubject) -> dict:
 
 
 def _info_document(subject: SyntheticSubject) -> dict:
-    return {
+    doc = {
         "usdjaw": __version__,
         "subject": subject.anatomy.name,
         "description": subject.anatomy.description,
@@ -201,6 +220,14 @@ def _info_document(subject: SyntheticSubject) -> dict:
         "take_segments": [list(s) for s in subject.take.segments],
         "presets": sorted(PRESETS),
     }
+    if subject.family is not None:  # presets keep their exact document
+        doc["family"] = subject.family
+        doc["anatomy"] = {f.name: _json_value(getattr(subject.anatomy, f.name)) for f in fields(subject.anatomy)}
+    return doc
+
+
+def _json_value(value: object) -> object:
+    return list(value) if isinstance(value, tuple) else value
 
 
 def write_subject(subject: SyntheticSubject, out_dir: Path | str, force: bool = False) -> dict[str, Path]:
