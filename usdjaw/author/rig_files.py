@@ -18,6 +18,35 @@ from usdjaw.solve.manifold import RBFManifold
 __all__ = ["rig_data", "rig_from_data", "open_rig", "load_rig", "write_rig_asset"]
 
 
+_REJECTED = "rejected_frames"
+
+
+def _stats_for_usd(stats: dict) -> dict:
+    """The fit stats with ``rejected_frames`` (a list of dicts) as a dict of flat lists, as customData stores it."""
+    out = dict(stats)
+    if _REJECTED in out:
+        rows = out[_REJECTED]
+        out[_REJECTED] = {
+            "frame": np.array([int(r["frame"]) for r in rows], dtype=np.int64),
+            "distance_mm": np.array([float(r["distance_mm"]) for r in rows], dtype=np.float64),
+            "reason": np.array([str(r["reason"]) for r in rows], dtype=str),
+        }
+    return out
+
+
+def _stats_from_usd(stats: dict) -> dict:
+    """Inverse of :func:`_stats_for_usd`."""
+    out = dict(stats)
+    columns = out.get(_REJECTED)
+    if isinstance(columns, dict):
+        frames = list(columns.get("frame", []))
+        dist = list(columns.get("distance_mm", [0.0] * len(frames)))
+        why = list(columns.get("reason", [""] * len(frames)))
+        out[_REJECTED] = [{"frame": int(f), "distance_mm": float(d), "reason": str(r)}
+                          for f, d, r in zip(frames, dist, why)]
+    return out
+
+
 def rig_data(rig: EmpiricalJawRig, corpus_sha256: str = "", source: dict | None = None) -> RigData:
     """The arrays a JawRig prim stores for ``rig``."""
     env = rig.envelope
@@ -30,7 +59,7 @@ def rig_data(rig: EmpiricalJawRig, corpus_sha256: str = "", source: dict | None 
         centers=rig.manifold.centers,
         sigmas=rig.manifold.sigmas,
         weights=rig.manifold.weights,
-        fit_stats=dict(rig.stats),
+        fit_stats=_stats_for_usd(rig.stats),
         corpus_sha256=corpus_sha256,
         source=dict(source or {}),
     )
@@ -43,7 +72,7 @@ def rig_from_data(data: RigData) -> EmpiricalJawRig:
         reference_point=np.array(data.reference_point),
         envelope=Envelope(data.posterior, data.anterior, data.middle),
         manifold=RBFManifold(data.centers, data.sigmas, data.weights),
-        stats=dict(data.fit_stats),
+        stats=_stats_from_usd(data.fit_stats),
     )
 
 

@@ -53,6 +53,7 @@ def write_fit_outputs(
         "solver": fit.report,
         "usdjaw": __version__,
         "inputs": provenance,
+        "rejected_frames": [dict(r) for r in fit.rejected_frames],
     }
     buffer = _io.BytesIO()
     np.savez(buffer, poses=fit.poses, params=fit.params, errors=result.errors)

@@ -19,6 +19,7 @@ from usdjaw.solve.envelope import Envelope
 from usdjaw.solve.envelope_fit import fit_envelope
 from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.manifold import CENTER_COUNTS, choose_center_count, fit_manifold, uniform_centers
+from usdjaw.solve.outliers import find_outliers
 from usdjaw.solve.traditional import fit_traditional
 from usdjaw.solve.transforms import transform_points
 
@@ -78,9 +79,25 @@ def fit_empirical_rig(
     Returns
     -------
     EmpiricalJawRig
+        ``stats["rejected_frames"]`` lists the frames left out of every fit as
+        tracking glitches (:func:`usdjaw.solve.outliers.find_outliers`): dicts
+        of ``frame``, ``distance_mm`` and ``reason``; ``stats["frames"]`` counts
+        the frames fitted.
     """
     lm = check_landmarks(landmarks)
     reach = lm.reach
+    rejected = []
+    try:
+        poses = np.asarray(poses, dtype=np.float64)
+    except (TypeError, ValueError):
+        pass  # fit_traditional says what is wrong with the corpus
+    if isinstance(poses, np.ndarray) and poses.ndim == 3 and poses.shape[1:] == (4, 4) and np.isfinite(poses).all():
+        # Malformed corpora are left to fit_traditional's own checks and messages.
+        rejected = find_outliers(poses, np.stack([lm.chin, lm.condyle_left, lm.condyle_right]))
+        if rejected:
+            keep = np.ones(len(poses), dtype=bool)
+            keep[[r.frame for r in rejected]] = False
+            poses = poses[keep]
     six = fit_traditional(poses, lm.frame.copy(), "6dof", rotation_scale=reach, progress=progress)
     chin = transform_points(six.poses, lm.chin)
     envelope = fit_envelope(chin, six.frame, resolution, progress=progress)
@@ -100,6 +117,7 @@ def fit_empirical_rig(
         "held_out_error_by_centers": {str(k): float(v) for k, v in held_out.items()},
         "envelope_resolution": list(resolution),
         "envelope_volume_mm3": float(envelope.volume()),
+        "rejected_frames": [r.to_dict() for r in rejected],
     }
     return EmpiricalJawRig(
         frame=six.frame, reference_point=lm.chin.copy(), envelope=envelope, manifold=manifold, stats=stats

@@ -181,6 +181,7 @@ class FittedEmpiricalRig:
             cost=float("nan"),
             iterations=0,
             report=f"RBF manifold, {len(rig.manifold.centers)} centres",
+            rejected_frames=list(rig.stats.get("rejected_frames", [])),
         )
 
     def reproduce(self, poses: ArrayLike) -> np.ndarray:

@@ -103,6 +103,9 @@ class TraditionalFit:
         Final value of the objective (Ceres' ``1/2 sum r^2`` convention).
     iterations : int
     report : str
+    rejected_frames : list of dict
+        Corpus frames the fit left out as tracking glitches (``frame``,
+        ``distance_mm``, ``reason``); the traditional fits use every frame.
     """
 
     rig: str
@@ -113,6 +116,7 @@ class TraditionalFit:
     cost: float
     iterations: int
     report: str = field(repr=False, default="")
+    rejected_frames: list = field(repr=False, default_factory=list)
 
     @property
     def origin(self) -> np.ndarray:

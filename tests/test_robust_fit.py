@@ -1,0 +1,79 @@
+"""Outlier frames (tracking glitches) are found and left out of the empirical rig's fit."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from conftest import cached_subject
+from usdjaw.solve.empirical_fit import fit_empirical_rig
+from usdjaw.solve.evaluation import error_stats, held_out_errors
+from usdjaw.solve.outliers import find_outliers
+from usdjaw.solve.transforms import transform_points
+
+
+def bone_points(lm):
+    return np.stack([lm["chin"], lm["condyle_left"], lm["condyle_right"]])
+
+
+def inject(poses, lm, rng, fraction=0.01):
+    """Glitches of 1-5 mm at random frames: mostly a translation, some a rotation about the condyles."""
+    poses = poses.copy()
+    frames = np.sort(rng.choice(np.arange(5, len(poses) - 5), int(fraction * len(poses)), replace=False))
+    pivot = 0.5 * (lm["condyle_left"] + lm["condyle_right"])
+    reach = np.linalg.norm(lm["chin"] - pivot)
+    for f in frames:
+        size, direction = rng.uniform(1.0, 5.0), rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        glitch = np.eye(4)
+        if rng.random() < 0.3:
+            r = Rotation.from_rotvec(direction * size / reach).as_matrix()
+            c = transform_points(poses[f], pivot)
+            glitch[:3, :3], glitch[:3, 3] = r, c - r @ c
+        else:
+            glitch[:3, 3] = direction * size
+        poses[f] = glitch @ poses[f]
+    return poses, frames
+
+
+@pytest.mark.parametrize("name", ["human_a", "human_b", "creature"])
+def test_clean_presets_reject_nothing(name):
+    s = cached_subject(name)
+    assert find_outliers(s.corpus_poses, bone_points(s.landmarks)) == []
+
+
+@pytest.mark.slow
+def test_one_chin_glitch_outward_is_reported_and_the_fit_succeeds():
+    s = cached_subject("human_a")
+    lm, poses = s.landmarks, s.corpus_poses.copy()
+    chin = transform_points(poses, lm["chin"])
+    centre = chin.mean(axis=0)
+    f = int(np.argmax(np.linalg.norm(chin - centre, axis=1)))  # a border frame
+    out = (chin[f] - centre) / np.linalg.norm(chin[f] - centre)
+    poses[f, :3, 3] += 2.3 * out
+    rig = fit_empirical_rig(poses, lm, n_centers=64)
+    rejected = rig.stats["rejected_frames"]
+    assert [r["frame"] for r in rejected] == [f]
+    assert rejected[0]["distance_mm"] == pytest.approx(2.3, abs=0.3)
+    assert rig.stats["frames"] == len(poses) - 1
+
+
+@pytest.mark.slow
+def test_one_percent_glitches_neither_fail_nor_inflate_the_fit():
+    s = cached_subject("human_a")
+    lm = s.landmarks
+    poses, frames = inject(s.corpus_poses, lm, np.random.default_rng(1))
+    clean = fit_empirical_rig(s.corpus_poses, lm, n_centers=64)
+    dirty = fit_empirical_rig(poses, lm, n_centers=64)
+    got = {r["frame"] for r in dirty.stats["rejected_frames"]}
+    true = set(frames.tolist())
+    precision, recall = len(got & true) / max(len(got), 1), len(got & true) / len(true)
+    print(f"precision {precision:.3f} recall {recall:.3f}")
+    assert precision >= 0.95 and recall >= 0.95
+    v0, v1 = clean.stats["envelope_volume_mm3"], dirty.stats["envelope_volume_mm3"]
+    print(f"volume change {100 * (v1 / v0 - 1):+.3f} %")
+    assert abs(v1 / v0 - 1) <= 0.02
+    errors = [error_stats(held_out_errors(s.corpus_poses, s.take.poses, lm, s.mandible.vertices, rigs=(),
+                                          empirical=rig)["empirical"]).mean_mm for rig in (clean, dirty)]
+    print(f"held-out error {errors[0]:.4f} -> {errors[1]:.4f} mm ({100 * (errors[1] / errors[0] - 1):+.2f} %)")
+    assert errors[1] <= 1.1 * errors[0]
+    assert clean.stats["rejected_frames"] == []
