@@ -1,5 +1,7 @@
 """Outlier frames (tracking glitches) are found and left out of the empirical rig's fit."""
 
+import json
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -42,7 +44,7 @@ def test_clean_presets_reject_nothing(name):
 
 
 @pytest.mark.slow
-def test_one_chin_glitch_outward_is_reported_and_the_fit_succeeds():
+def test_one_chin_glitch_outward_is_reported_and_the_fit_succeeds(tmp_path):
     s = cached_subject("human_a")
     lm, poses = s.landmarks, s.corpus_poses.copy()
     chin = transform_points(poses, lm["chin"])
@@ -55,6 +57,16 @@ def test_one_chin_glitch_outward_is_reported_and_the_fit_succeeds():
     assert [r["frame"] for r in rejected] == [f]
     assert rejected[0]["distance_mm"] == pytest.approx(2.3, abs=0.3)
     assert rig.stats["frames"] == len(poses) - 1
+    # fit.json lists it; the USD rig's stats keep it.
+    from usdjaw.author.rig_files import rig_data, rig_from_data
+    from usdjaw.io.fit_files import write_fit_outputs
+    from usdjaw.solve.evaluation import evaluate_fitted
+    from usdjaw.solve.rigs import EmpiricalRig
+
+    evaluation = evaluate_fitted(EmpiricalRig.wrap(rig, poses, lm), poses, lm)
+    write_fit_outputs(tmp_path, evaluation, {})
+    assert json.loads((tmp_path / "fit.json").read_text())["rejected_frames"] == rejected
+    assert rig_from_data(rig_data(rig)).stats["rejected_frames"] == rejected
 
 
 @pytest.mark.slow

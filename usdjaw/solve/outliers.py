@@ -11,7 +11,11 @@ the trajectory of its neighbours. The test here is temporal:
    through the :data:`NEIGHBOURS` nearest kept frames before and after (the
    frame itself is left out), fitted per coordinate by least squares. The
    residual is the largest distance of the three points to their predictions.
-3. A frame is an outlier when its residual exceeds both
+3. A frame on a real turn (a tooth contact, a reversal) lies on the smooth
+   piece before it or on the one after it: when one side's linear
+   extrapolation misses it by less than :data:`KINK_FRACTION` of its
+   residual, it is kept.
+4. Otherwise a frame is an outlier when its residual exceeds both
    :data:`TEMPORAL_MM` and :data:`LOCAL_FACTOR` times the robust spread
    (median) of the residuals of the :data:`LOCAL_WINDOW` frames around it,
    and it is the worst such frame of its neighbourhood. Outliers found are
@@ -32,16 +36,19 @@ from numpy.typing import ArrayLike
 
 from usdjaw.solve.transforms import transform_points
 
-__all__ = ["NEIGHBOURS", "TEMPORAL_MM", "LOCAL_FACTOR", "LOCAL_WINDOW", "RejectedFrame", "find_outliers",
-           "temporal_residuals"]
+__all__ = ["NEIGHBOURS", "TEMPORAL_MM", "LOCAL_FACTOR", "LOCAL_WINDOW", "KINK_FRACTION", "RejectedFrame",
+           "find_outliers", "temporal_residuals", "one_sided_residuals"]
 
 #: Kept frames on each side that predict a frame (a quadratic through 2 + 2 frames).
 NEIGHBOURS = 2
 
-#: Smallest residual (mm) that makes an outlier. The synthetic presets' clean corpora (9000 frames,
-#: fast speech and chewing included) leave at most 0.86 mm between a frame and its neighbours'
-#: quadratic, at the 99th percentile 0.3 mm; tracking noise is near 0.02 mm. Glitches of 1 mm and
-#: more stand out; 0.95 mm keeps a margin above the fastest real movement.
+#: Smallest residual (mm) that makes an outlier. On the synthetic presets' clean corpora (3000-9000
+#: frames, several seeds, fast speech and chewing included) a frame lies 0.05 mm from its neighbours'
+#: quadratic at the median and 0.3 mm at the 99th percentile; the worst frames that are not turns
+#: (see :data:`KINK_FRACTION`) reach 0.91 mm. Tracking noise is near 0.02 mm. 0.95 mm stays above all
+#: real movement seen; glitches of 1 mm and more stand out (those just above 1 mm can be missed when
+#: they point along the local prediction error). 0.85 mm would catch those too but rejected a real
+#: frame of one clean corpus.
 TEMPORAL_MM = 0.95
 
 #: A residual must also be this many times the median residual around the frame: in fast
@@ -50,6 +57,12 @@ LOCAL_FACTOR = 8.0
 
 #: Frames (each side) over which the local median residual is taken.
 LOCAL_WINDOW = 12
+
+#: A frame is a real turn, not a glitch, when one side's linear extrapolation misses it by less than
+#: this fraction of the two-sided residual. A tooth contact or a reversal ends one smooth piece and
+#: starts another: the frame lies on one of them (clean kinks measure 0.14-0.19), whereas a glitch
+#: is off both (0.65 and more for isolated glitches of 1-5 mm).
+KINK_FRACTION = 0.4
 
 _MAX_ROUNDS = 20
 
@@ -124,6 +137,39 @@ def temporal_residuals(x: np.ndarray, kept: np.ndarray, neighbours: int = NEIGHB
     return out
 
 
+def one_sided_residuals(x: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """Distance of every frame to the better of its two one-sided linear extrapolations, (F,).
+
+    Each side's line runs through the two nearest kept frames on that side
+    (the frame itself left out); inf where a side has fewer than two.
+
+    Parameters
+    ----------
+    x : ndarray, shape (F, 3 P)
+    kept : ndarray of bool, shape (F,)
+
+    Returns
+    -------
+    residuals : ndarray, shape (F,)
+        Largest point distance, mm, of the closer side.
+    """
+    f_count = len(x)
+    index = np.flatnonzero(kept)
+    frames = np.arange(f_count)
+    best = np.full(f_count, np.inf)
+    if len(index) < 2:
+        return best
+    before = np.searchsorted(index, frames, side="left") - 1  # last kept < f
+    after = np.searchsorted(index, frames, side="right")  # first kept > f
+    for near, far, ok in ((before, before - 1, before - 1 >= 0), (after, after + 1, after + 1 < len(index))):
+        i1, i2 = index[np.clip(near, 0, len(index) - 1)], index[np.clip(far, 0, len(index) - 1)]
+        step = np.where(ok, (frames - i1) / np.where(i1 == i2, 1, i1 - i2), 0.0)[:, None]
+        pred = x[i1] + step * (x[i1] - x[i2])
+        dist = np.linalg.norm((x - pred).reshape(f_count, -1, 3), axis=2).max(axis=1)
+        best = np.minimum(best, np.where(ok, dist, np.inf))
+    return best
+
+
 def _local_median(r: np.ndarray, kept: np.ndarray, half: int) -> np.ndarray:
     """Median of the kept residuals within ``half`` frames of each frame (the frame itself left out)."""
     padded = np.pad(np.where(kept, r, np.nan), half, constant_values=np.nan)
@@ -154,11 +200,12 @@ def find_outliers(poses: ArrayLike, points: ArrayLike) -> list[RejectedFrame]:
     for _ in range(_MAX_ROUNDS):
         r = temporal_residuals(x, kept, n)
         limit = np.maximum(TEMPORAL_MM, LOCAL_FACTOR * _local_median(r, kept, LOCAL_WINDOW))
-        score = np.where(kept, r / limit, 0.0)
+        kink = one_sided_residuals(x, kept) < KINK_FRACTION * r
+        score = np.where(kept & ~kink, r / limit, 0.0)
         peak = np.lib.stride_tricks.sliding_window_view(np.pad(score, n), 2 * n + 1).max(axis=1)
         new = np.flatnonzero((score > 1.0) & (score >= peak))
         # A frame condemned next to a glitch found later comes back once its neighbours are clean.
-        back = np.flatnonzero(~kept & (r <= limit))
+        back = np.flatnonzero(~kept & ((r <= limit) | kink))
         if not len(new) and not len(back):
             break
         kept[new] = False
