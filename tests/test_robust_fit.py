@@ -43,6 +43,21 @@ def test_clean_presets_reject_nothing(name):
     assert find_outliers(s.corpus_poses, bone_points(s.landmarks)) == []
 
 
+def test_bone_swaps_jumps_and_rotations_about_the_chin_are_found():
+    s = cached_subject("human_a")
+    lm, poses = s.landmarks, s.corpus_poses.copy()
+    poses[700] = poses[2200]  # another frame's bone
+    poses[1500, :3, 3] += [0.0, -20.0, 5.0]  # a big jump
+    chin = transform_points(poses[2600], lm["chin"])  # turned about the chin: only the condyles move
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec([0.0, 0.06, 0.0]).as_matrix()
+    turn[:3, 3] = chin - turn[:3, :3] @ chin
+    poses[2600] = turn @ poses[2600]
+    found = find_outliers(poses, bone_points(lm))
+    assert [r.frame for r in found] == [700, 1500, 2600]
+    assert found[1].distance_mm > 15.0 and all(r.reason for r in found)
+
+
 @pytest.mark.slow
 def test_one_chin_glitch_outward_is_reported_and_the_fit_succeeds(tmp_path):
     s = cached_subject("human_a")
