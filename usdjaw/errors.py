@@ -18,6 +18,7 @@ __all__ = [
     "FitError",
     "OutputExistsError",
     "OutputError",
+    "OutOfMemoryError",
     "UsdjawWarning",
 ]
 
@@ -60,6 +61,10 @@ class OutputExistsError(UsdjawError, FileExistsError):
 
 class OutputError(UsdjawError, OSError):
     """An output cannot be written there (a folder, read-only, one of the inputs, full disk)."""
+
+
+class OutOfMemoryError(UsdjawError, MemoryError):
+    """The machine ran out of memory on an input (the message names it and its size, e.g. a mesh's vertex count)."""
 
 
 class UsdjawWarning(UserWarning):

@@ -59,13 +59,14 @@ def _named(meshes: list[Usd.Prim], names: tuple[str, ...]) -> list[Usd.Prim]:
     return [p for p in meshes if any(n in p.GetName().lower() for n in names)]
 
 
-def read_character_meshes(path: os.PathLike | str) -> CharacterMeshes:
+def read_character_meshes(path: os.PathLike | str, units: str = "mm") -> CharacterMeshes:
     """The mandible (and skull, if any) of a character: a USD asset or a mandible mesh file.
 
     In USD the mandible is the target of a JawRig's ``jaw:mandible``, else the
     one Mesh named like ``*mandible*`` / ``*jaw*``; the skull a Mesh named
     ``*skull*`` / ``*maxilla*`` / ``*cranium*``. Points are converted to mm
-    and to skull (world) space.
+    and to skull (world) space; a mesh file's coordinates are in ``units``
+    ("mm", "cm" or "m", see :func:`usdjaw.io.mesh.load_mesh`).
 
     Raises
     ------
@@ -74,7 +75,7 @@ def read_character_meshes(path: os.PathLike | str) -> CharacterMeshes:
     """
     path = Path(path)
     if path.suffix.lower() in MESH_SUFFIXES:
-        mesh = load_mesh(path)
+        mesh = load_mesh(path, units)
         return CharacterMeshes(SimpleMesh(np.asarray(mesh.vertices, float), np.asarray(mesh.faces), str(path)), None)
     stage = open_stage(path)
     scale = millimetres_per_unit(stage)

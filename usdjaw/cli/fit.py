@@ -9,6 +9,7 @@ from pathlib import Path
 from usdjaw.cli.common import run_command
 from usdjaw.cli.terminal import terminal_progress
 from usdjaw.errors import InputError
+from usdjaw.io.mesh import MESH_UNITS
 from usdjaw.pipeline.fit import fit_files
 from usdjaw.solve.rigs import RIGS, get_rig
 
@@ -26,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--landmarks", type=Path, required=True, help="landmarks JSON (condyles, chin)")
     parser.add_argument("--mesh", type=Path, help="mandible mesh (OBJ/PLY/STL): the character's and the error metric's")
     parser.add_argument("--skull", type=Path, help="skull mesh for the character (optional)")
+    parser.add_argument("--units", choices=MESH_UNITS, default="mm",
+                        help="units of the OBJ/PLY/STL --mesh and --skull coordinates (default mm)")
     parser.add_argument("--rig", choices=tuple(RIGS), default="empirical", help="rig to fit (default empirical)")
     parser.add_argument("-o", "--output", type=Path, help="rig file to write (.usda), empirical rig only")
     parser.add_argument("--out", type=Path, help="folder for fit.json and fit.npz")
@@ -51,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     # Bad requests, existing outputs and bad inputs are refused before the fit.
     _check_request(args)
     run_ = fit_files(args.corpus, args.landmarks, rig=args.rig, mesh_path=args.mesh, skull_path=args.skull,
-                     out_dir=args.out, rig_path=args.output, n_centers=args.centers, force=args.force,
+                     units=args.units, out_dir=args.out, rig_path=args.output, n_centers=args.centers, force=args.force,
                      progress=terminal_progress(args.quiet))
     if not args.quiet:
         s = run_.fit.evaluation.stats

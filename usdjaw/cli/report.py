@@ -12,6 +12,7 @@ from pathlib import Path
 
 from usdjaw.cli.common import run_command
 from usdjaw.cli.terminal import terminal_progress
+from usdjaw.io.mesh import MESH_UNITS
 from usdjaw.pipeline.report import (
     REPORT_FILES,
     RETARGET_FILES,
@@ -62,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="retarget weights of paper §6.2 (with --retarget; default human)")
     parser.add_argument("--landmarks", type=Path, required=True)
     parser.add_argument("--mesh", type=Path, required=True, help="mandible mesh for the error metric")
+    parser.add_argument("--units", choices=MESH_UNITS, default="mm",
+                        help="units of the OBJ/PLY/STL --mesh coordinates (default mm)")
     parser.add_argument("--test", type=Path, required=True, help="held-out take .npz (ground-truth poses)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--centers", type=int, help="RBF centres (default: chosen by held-out error; with "
@@ -73,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_retarget(args: argparse.Namespace) -> int:
     result = retarget_report_files(args.retarget, args.poses, args.test, args.landmarks, args.mesh, args.out,
-                                   preset=args.preset, n_centers=args.centers, prim=args.prim, force=args.force,
+                                   preset=args.preset, units=args.units, n_centers=args.centers, prim=args.prim, force=args.force,
                                    progress=terminal_progress(args.quiet))
     if not args.quiet:
         print("\n".join(retarget_table(result.details)))
@@ -84,7 +87,8 @@ def run_retarget(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     if args.retarget is not None:
         return run_retarget(args)
-    result = report_files(args.corpus, args.test, args.landmarks, args.mesh, args.out, n_centers=args.centers,
+    result = report_files(args.corpus, args.test, args.landmarks, args.mesh, args.out, units=args.units,
+                          n_centers=args.centers,
                           force=args.force, progress=terminal_progress(args.quiet))
     if not args.quiet:
         print("\n".join(error_table(result.details)))

@@ -9,13 +9,26 @@ and the unit the numbers most likely are in. See docs/file-formats.md.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
-from usdjaw.errors import InputError
-from usdjaw.io.landmarks import likely_units
+from usdjaw.errors import InputError, UsdjawWarning
+from usdjaw.io.landmarks import UNITS_TO_MM, likely_units
 from usdjaw.solve.landmarks import check_landmarks as as_landmarks
 
-__all__ = ["check_mesh_matches_landmarks", "check_corpus_matches_landmarks"]
+__all__ = ["HUMAN_MANDIBLE_MM", "CREATURE_MANDIBLE_MM", "check_mesh_size", "check_mesh_matches_landmarks",
+           "check_corpus_matches_landmarks"]
+
+#: Bounding-box diagonals (mm) of a human mandible: ~175 mm for the synthetic humans, with room for
+#: small and large adults and for meshes that include some teeth or soft tissue.
+HUMAN_MANDIBLE_MM = (80.0, 300.0)
+
+#: Bounding-box diagonals (mm) a creature's mandible may have: a small rodent to a large dinosaur.
+CREATURE_MANDIBLE_MM = (10.0, 3000.0)
+
+#: The diagonal a human mandible typically has (mm), for guessing the unit of one that is not.
+_TYPICAL_MANDIBLE_MM = 175.0
 
 #: Mesh bounding-box diagonal over the condyle-to-chin distance: 1.2-1.6 for the
 #: synthetic humans and the creature; outside this range the mesh is in other units.
@@ -33,17 +46,66 @@ def _jaw_length(landmarks) -> float:
     return as_landmarks(landmarks).reach
 
 
-def check_mesh_matches_landmarks(vertices: np.ndarray, mesh_source: str, landmarks, landmarks_source: str) -> None:
+def _diagonal(vertices: np.ndarray) -> float:
+    return float(np.linalg.norm(np.max(vertices, axis=0) - np.min(vertices, axis=0)))
+
+
+def _units_hint(diagonal_mm: float, typical_mm: float, units: str) -> str:
+    """``"; the mesh looks like it is in m: pass --units m"`` when the file's numbers fit another unit better."""
+    unit = likely_units(diagonal_mm / UNITS_TO_MM[units], typical_mm)
+    return f"; the mesh looks like it is in {unit}: pass --units {unit}" if unit not in (None, units) else ""
+
+
+def check_mesh_size(vertices: np.ndarray, mesh_source: str, units: str = "mm", creature: bool = False) -> None:
+    """Warn when a mandible mesh alone is not jaw-sized (its bounding-box diagonal).
+
+    A warning, not an error: with no landmarks to compare with, a mesh of an
+    unusual character may be right. :func:`check_mesh_matches_landmarks`
+    refuses a mesh that disagrees with the landmarks.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (N, 3)
+        The mesh's vertices in mm (after ``units`` were applied).
+    mesh_source : str
+        File name for the message.
+    units : {"mm", "cm", "m"}
+        The units the file was read in (``--units``), for the hint.
+    creature : bool
+        Accept :data:`CREATURE_MANDIBLE_MM` (e.g. with ``--preset creature``), else :data:`HUMAN_MANDIBLE_MM`.
+
+    Warns
+    -----
+    UsdjawWarning
+        Naming the mesh, its size, the accepted range and the likely ``--units``.
+    """
+    diagonal = _diagonal(vertices)
+    lo, hi = CREATURE_MANDIBLE_MM if creature else HUMAN_MANDIBLE_MM
+    if lo <= diagonal <= hi:
+        return
+    kind = "a creature's" if creature else "a human"
+    also = "" if creature else " (fine for a creature)"
+    warnings.warn(
+        f"{mesh_source}: the mesh spans {diagonal:.4g} mm (bounding-box diagonal, read as {units}); {kind} "
+        f"mandible spans {lo:g}-{hi:g} mm{also}{_units_hint(diagonal, _TYPICAL_MANDIBLE_MM, units)}",
+        UsdjawWarning, stacklevel=2,
+    )
+
+
+def check_mesh_matches_landmarks(vertices: np.ndarray, mesh_source: str, landmarks, landmarks_source: str,
+                                 units: str = "mm") -> None:
     """The mandible mesh and the landmarks describe the same jaw in the same units.
 
     Parameters
     ----------
     vertices : ndarray, shape (N, 3)
-        The mesh's vertices as read (mm assumed).
+        The mesh's vertices in mm (after ``units`` were applied).
     mesh_source, landmarks_source : str
         File names for the message.
     landmarks : mapping
         ``condyle_left``, ``condyle_right``, ``chin`` (mm).
+    units : {"mm", "cm", "m"}
+        The units the mesh file was read in (``--units``), for the hint.
 
     Raises
     ------
@@ -52,15 +114,13 @@ def check_mesh_matches_landmarks(vertices: np.ndarray, mesh_source: str, landmar
         far from the mesh; naming both files, the sizes and the likely unit.
     """
     jaw = _jaw_length(landmarks)
-    lo, hi = np.min(vertices, axis=0), np.max(vertices, axis=0)
-    diagonal = float(np.linalg.norm(hi - lo))
+    diagonal = _diagonal(vertices)
     ratio = diagonal / jaw
     if not MESH_TO_JAW[0] <= ratio <= MESH_TO_JAW[1]:
-        unit = likely_units(diagonal, 1.4 * jaw)
-        hint = f"; the mesh looks like it is in {unit}: convert it to mm" if unit not in (None, "mm") else ""
         raise InputError(
             f"{mesh_source}: spans {diagonal:.4g} mm, but {landmarks_source} puts the chin {jaw:.4g} mm from the "
-            f"condyles (a mandible spans {MESH_TO_JAW[0]:g}-{MESH_TO_JAW[1]:g}x that){hint}; meshes are read in mm"
+            f"condyles (a mandible spans {MESH_TO_JAW[0]:g}-{MESH_TO_JAW[1]:g}x that)"
+            f"{_units_hint(diagonal, 1.4 * jaw, units)}; the mesh was read in {units} (--units mm|cm|m)"
         )
     for key in ("chin", "condyle_left", "condyle_right"):
         gap = float(np.sqrt(np.min(np.sum((vertices - landmarks[key]) ** 2, axis=1))))

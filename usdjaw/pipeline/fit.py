@@ -20,8 +20,8 @@ from usdjaw.io.atomic import USD_SUFFIXES, check_outputs, one_unit
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.fit_files import fit_output_paths, write_fit_outputs
 from usdjaw.io.landmarks import Landmarks, load_landmarks
-from usdjaw.io.mesh import load_mesh
-from usdjaw.io.units import check_corpus_matches_landmarks, check_mesh_matches_landmarks
+from usdjaw.io.mesh import load_mesh, mesh_memory
+from usdjaw.io.units import check_corpus_matches_landmarks, check_mesh_matches_landmarks, check_mesh_size
 from usdjaw.progress import Progress
 from usdjaw.solve.evaluation import RigEvaluation, evaluate_fitted
 from usdjaw.solve.rigs import FittedRig, get_rig
@@ -120,6 +120,7 @@ def fit_files(
     rig: str = "empirical",
     mesh_path: Path | None = None,
     skull_path: Path | None = None,
+    units: str = "mm",
     out_dir: Path | None = None,
     rig_path: Path | None = None,
     n_centers: int | None = None,
@@ -138,6 +139,8 @@ def fit_files(
         A name of :data:`usdjaw.solve.rigs.RIGS`.
     mesh_path, skull_path : Path, optional
         Mandible (the character's and the error metric's) and skull meshes.
+    units : {"mm", "cm", "m"}
+        Units of the mesh files' coordinates (``--units``); converted to mm.
     out_dir : Path, optional
         Folder for ``fit.json`` and ``fit.npz``.
     rig_path : Path, optional
@@ -156,6 +159,13 @@ def fit_files(
     InputError
         ``rig_path`` for a rig kind that is not written as USD.
     OutputExistsError, CorpusError, FitError
+    OutOfMemoryError
+        Naming the mandible and its vertex count.
+
+    Warns
+    -----
+    UsdjawWarning
+        When the mandible is not human-sized (:func:`~usdjaw.io.units.check_mesh_size`).
     """
     kind = get_rig(rig)
     if rig_path is not None and not kind.writes_usd:
@@ -165,19 +175,29 @@ def fit_files(
     check_outputs([rig_path] if rig_path else [], force, inputs, suffixes=USD_SUFFIXES)
     corpus = load_corpus(corpus_path)
     landmarks = load_landmarks(landmarks_path)
-    mandible = load_mesh(mesh_path) if mesh_path else None
-    skull = load_mesh(skull_path) if skull_path else None
+    mandible = load_mesh(mesh_path, units) if mesh_path else None
+    skull = load_mesh(skull_path, units) if skull_path else None
     vertices = None if mandible is None else np.asarray(mandible.vertices, dtype=np.float64)
     kind.check_corpus(len(corpus), corpus.source)
     check_corpus_matches_landmarks(corpus.poses, corpus.source, landmarks, str(landmarks_path))
     if vertices is not None:
-        check_mesh_matches_landmarks(vertices, str(mesh_path), landmarks, str(landmarks_path))
+        check_mesh_size(vertices, str(mesh_path), units)
+        check_mesh_matches_landmarks(vertices, str(mesh_path), landmarks, str(landmarks_path), units)
     provenance = {
         "corpus": str(corpus_path),
         "corpus_sha256": corpus.sha256,
         "landmarks": str(landmarks_path),
         "mesh": str(mesh_path) if mesh_path else None,
     }
+    with mesh_memory(mesh_path or landmarks_path, None if vertices is None else len(vertices),
+                     f"fitting the {rig} rig to {len(corpus)} frames"):
+        return _fit_and_write(corpus, landmarks, rig, vertices, mandible, skull, provenance, out_dir, rig_path,
+                              n_centers, force, progress)
+
+
+def _fit_and_write(corpus, landmarks, rig, vertices, mandible, skull, provenance, out_dir, rig_path, n_centers,
+                   force, progress) -> FitRun:
+    """The fit and the outputs of :func:`fit_files`, once the inputs are read and checked."""
     result = fit_rig(corpus.poses, landmarks, rig, vertices=vertices, n_centers=n_centers, progress=progress)
     run = FitRun(result, len(corpus))
     with one_unit():  # the rig and the fit folder appear together, or neither

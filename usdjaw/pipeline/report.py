@@ -19,8 +19,8 @@ import numpy as np
 from usdjaw.io.atomic import atomic_outputs, check_outputs
 from usdjaw.io.corpus import load_corpus
 from usdjaw.io.landmarks import load_landmarks
-from usdjaw.io.mesh import load_mesh_vertices
-from usdjaw.io.units import check_corpus_matches_landmarks, check_mesh_matches_landmarks
+from usdjaw.io.mesh import load_mesh_vertices, mesh_memory
+from usdjaw.io.units import check_corpus_matches_landmarks, check_mesh_matches_landmarks, check_mesh_size
 from usdjaw.progress import Progress
 from usdjaw.solve.bijectivity import bijectivity_measure
 from usdjaw.solve.empirical_fit import fit_empirical_rig
@@ -94,19 +94,23 @@ def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False)
     return details
 
 
-def _load_measure(take_path: Path, landmarks_path: Path, mesh_path: Path):
-    """What a report measures with: the take (Corpus), the landmarks and the mandible's vertices (N, 3).
+def _load_measure(take_path: Path, landmarks_path: Path, mesh_path: Path, units: str = "mm", creature: bool = False):
+    """What a report measures with: the take (Corpus), the landmarks and the mandible's vertices (N, 3) in mm.
 
-    The three are cross-checked for units before any fit starts.
+    The three are cross-checked for units before any fit starts; the mesh
+    read in ``units`` is checked for a plausible (human or ``creature``) size.
     """
-    take, landmarks, vertices = load_corpus(take_path), load_landmarks(landmarks_path), load_mesh_vertices(mesh_path)
+    take, landmarks = load_corpus(take_path), load_landmarks(landmarks_path)
+    vertices = load_mesh_vertices(mesh_path, units)
     check_corpus_matches_landmarks(take.poses, take.source, landmarks, str(landmarks_path))
-    check_mesh_matches_landmarks(vertices, str(mesh_path), landmarks, str(landmarks_path))
+    check_mesh_size(vertices, str(mesh_path), units, creature=creature)
+    check_mesh_matches_landmarks(vertices, str(mesh_path), landmarks, str(landmarks_path), units)
     return take, landmarks, vertices
 
 
 def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_path: Path, out: Path, *,
-                 n_centers: int | None = None, force: bool = False, progress: Progress | None = None) -> ReportRun:
+                 units: str = "mm", n_centers: int | None = None, force: bool = False,
+                 progress: Progress | None = None) -> ReportRun:
     """Fit the empirical rig on a corpus file and write the rig comparison (:func:`write_report`).
 
     Parameters
@@ -115,18 +119,26 @@ def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_
         Corpus the rigs are fitted on and the held-out take (ground truth).
     landmarks_path, mesh_path : Path
     out : Path
+    units : {"mm", "cm", "m"}
+        Units of the mesh file's coordinates (``--units``); converted to mm.
     n_centers : int, optional
         RBF centres; chosen by held-out error when omitted.
     force : bool
     progress : Progress, optional
+
+    Raises
+    ------
+    OutOfMemoryError
+        Naming the mandible and its vertex count.
     """
     written = [out / name for name in REPORT_FILES]
     check_outputs(written, force, inputs=[corpus_path, take_path, landmarks_path, mesh_path])
     corpus = load_corpus(corpus_path)
-    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path)
+    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path, units)
     check_corpus_matches_landmarks(corpus.poses, corpus.source, landmarks, str(landmarks_path))
-    rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
-    return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force), written)
+    with mesh_memory(mesh_path, len(vertices), f"measuring the rigs on {len(take.poses)} take frames"):
+        rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
+        return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force), written)
 
 
 def retarget_take_errors(rig, take_poses, landmarks, vertices) -> np.ndarray:
@@ -162,9 +174,9 @@ def write_retarget_report(out: Path, results: dict, take, landmarks, vertices, t
 
 
 def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, landmarks_path: Path,
-                          mesh_path: Path, out: Path, *, preset: str = "human", n_centers: int | None = None,
-                          prim: str | None = None, force: bool = False, progress: Progress | None = None
-                          ) -> ReportRun:
+                          mesh_path: Path, out: Path, *, preset: str = "human", units: str = "mm",
+                          n_centers: int | None = None, prim: str | None = None, force: bool = False,
+                          progress: Progress | None = None) -> ReportRun:
     """Adapt a USD rig to a target's poses (each of :data:`RETARGET_MODES`) and write the retargeting report.
 
     Parameters
@@ -177,7 +189,9 @@ def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, lan
         The target's take, landmarks and mandible.
     out : Path
     preset : str
-        A name of ``usdjaw.solve.retarget.RETARGET_PRESETS``.
+        A name of ``usdjaw.solve.retarget.RETARGET_PRESETS``; ``"creature"`` accepts creature-sized meshes.
+    units : {"mm", "cm", "m"}
+        Units of the mesh file's coordinates (``--units``); converted to mm.
     n_centers : int, optional
         RBF centres; the reference rig's count when omitted.
     force : bool
@@ -192,7 +206,7 @@ def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, lan
     check_outputs(written, force, inputs=[rig_path, poses_path, take_path, landmarks_path, mesh_path])
     reference = load_rig(rig_path, prim)
     target = load_target_poses(poses_path)
-    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path)
+    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path, units, creature=preset == "creature")
     # The target's neutral frame: the poses file's own landmarks (as `usdjaw retarget` uses), else --landmarks.
     adapt_landmarks = target.landmarks if target.landmarks is not None else landmarks
     results = {
@@ -213,7 +227,8 @@ def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, lan
     }
     title = f"retargeting {rig_path.name} to {poses_path.name} ({preset} weights, paper Fig. 12)"
     points = np.array([p.chin for p in target.poses])
-    details = write_retarget_report(out, results, take, landmarks, vertices, title, inputs, points, force)
+    with mesh_memory(mesh_path, len(vertices), f"measuring the adapted rigs on {len(take.poses)} take frames"):
+        details = write_retarget_report(out, results, take, landmarks, vertices, title, inputs, points, force)
     return ReportRun(details, written)
 
 

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from usdjaw.io.atomic import USD_SUFFIXES, check_outputs
+from usdjaw.io.mesh import MESH_SUFFIXES
+from usdjaw.io.units import check_mesh_size
 from usdjaw.io.target_poses import load_target_poses
 from usdjaw.progress import Progress
 from usdjaw.solve.retarget import RETARGET_PRESETS, RetargetResult, RetargetWeights
@@ -37,7 +39,7 @@ def retarget_weights(preset: str = "human", **overrides: float | None) -> Retarg
 
 
 def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str = "full", preset: str = "human",
-                  lambdas: dict[str, float | None] | None = None, character: Path | None = None,
+                  lambdas: dict[str, float | None] | None = None, character: Path | None = None, units: str = "mm",
                   prim: str | None = None, force: bool = False, progress: Progress | None = None) -> RetargetRun:
     """Adapt the JawRig in ``rig_path`` to the target poses and write a new character layer.
 
@@ -56,6 +58,8 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
         Weights that replace the preset's (name -> value; None keeps the preset's).
     character : Path, optional
         Target character (USD asset or mandible mesh); a standalone rig without it.
+    units : {"mm", "cm", "m"}
+        Units of a mesh file ``character``'s coordinates (``--units``); a USD asset's own units are used.
     prim : str, optional
         The reference JawRig's prim path when ``rig_path`` holds several.
     force : bool
@@ -74,7 +78,9 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
     weights = retarget_weights(preset, **(lambdas or {}))
     reference = load_rig(rig_path, prim)
     target = load_target_poses(poses_path)
-    meshes = read_character_meshes(character) if character else None
+    meshes = read_character_meshes(character, units) if character else None
+    if meshes is not None and Path(character).suffix.lower() in MESH_SUFFIXES:
+        check_mesh_size(meshes.mandible.vertices, meshes.mandible.source, units, creature=preset == "creature")
     result = retarget_rig(reference, target.poses, landmarks=target.landmarks, mode=mode, weights=weights,
                           progress=progress)
     provenance = {

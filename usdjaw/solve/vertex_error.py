@@ -21,8 +21,15 @@ __all__ = ["FRONT_WEIGHT", "vertex_weights", "weighted_vertex_error"]
 #: Weight at the reference point relative to the condyles.
 FRONT_WEIGHT = 5.0
 
-# Frames per chunk keep the (chunk, N) temporary near 45 MB for 5k vertices.
-_CHUNK = 1024
+#: Largest (frames, vertices) block of squared distances formed at once: 2**23 float64 = 64 MB, so the
+#: error's temporaries stay near 64 MB whatever the mesh and corpus sizes (a 1M-vertex mandible included).
+_BLOCK_ELEMENTS = 1 << 23
+
+#: Most frames per block (meshes up to 8192 vertices use this many, as before the vertex blocks).
+_FRAME_BLOCK = 1024
+
+#: Vertices per block: meshes up to this size are one block, each frame's sum over all vertices one dot product.
+_VERTEX_BLOCK = 1 << 16
 
 
 def vertex_weights(vertices: ArrayLike, frame: ArrayLike, reference_point: ArrayLike) -> np.ndarray:
@@ -85,11 +92,16 @@ def weighted_vertex_error(
          2 * bt[:, 0], 2 * bt[:, 1], 2 * bt[:, 2], np.einsum("fk,fk->f", t, t)],
         axis=1,
     )
-    x, y, z = v.T
-    monomials = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones_like(x)])
-    out = np.empty(len(a))
-    for start in range(0, len(a), _CHUNK):
-        sq = coeff[start : start + _CHUNK] @ monomials
-        np.maximum(sq, 0.0, out=sq)  # rounding can dip just below zero
-        out[start : start + _CHUNK] = np.sqrt(sq, out=sq) @ w
+    out = np.zeros(len(a))
+    # Vertex blocks outside, frame blocks inside: the (10, n) monomials and the (frames, n) squared
+    # distances are bounded by _VERTEX_BLOCK and _BLOCK_ELEMENTS, not by N or F.
+    for vs in range(0, len(v), _VERTEX_BLOCK):
+        x, y, z = v[vs : vs + _VERTEX_BLOCK].T
+        monomials = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones_like(x)])
+        wb = w[vs : vs + _VERTEX_BLOCK]
+        step = max(1, min(_FRAME_BLOCK, _BLOCK_ELEMENTS // len(wb)))
+        for start in range(0, len(a), step):
+            sq = coeff[start : start + step] @ monomials
+            np.maximum(sq, 0.0, out=sq)  # rounding can dip just below zero
+            out[start : start + step] += np.sqrt(sq, out=sq) @ wb
     return out
