@@ -76,8 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_retarget(args: argparse.Namespace) -> int:
     result = retarget_report_files(args.retarget, args.poses, args.test, args.landmarks, args.mesh, args.out,
-                                   preset=args.preset, units=args.units, n_centers=args.centers, prim=args.prim, force=args.force,
-                                   progress=terminal_progress(args.quiet))
+                                   preset=args.preset, units=args.units, n_centers=args.centers, prim=args.prim,
+                                   force=args.force, progress=terminal_progress(args.quiet))
     if not args.quiet:
         print("\n".join(retarget_table(result.details)))
         print(f"retarget report -> {args.out}")

@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help=f"override the preset's {name} weight")
     parser.add_argument("--character", type=Path, help="target character: USD asset or mandible mesh (OBJ/PLY/STL)")
     parser.add_argument("--units", choices=MESH_UNITS, default="mm",
-                        help="units of the OBJ/PLY/STL --character mesh coordinates (USD assets carry their own) (default mm)")
+                        help="units of an OBJ/PLY/STL --character mesh (default mm; USD assets carry their own)")
     parser.add_argument("--prim", help="JawRig prim path when the rig file holds several")
     parser.add_argument("-o", "--output", type=Path, required=True, help="new character layer (.usda)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing output")
@@ -46,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     lambdas = {name: getattr(args, f"lambda_{name}") for name in LAMBDAS}
     run_ = retarget_file(args.rig, args.poses, args.output, mode=args.mode, preset=args.preset, lambdas=lambdas,
-                         character=args.character, units=args.units, prim=args.prim, force=args.force, progress=terminal_progress(args.quiet))
+                         character=args.character, units=args.units, prim=args.prim, force=args.force,
+                         progress=terminal_progress(args.quiet))
     if not args.quiet:
         rig = run_.result.rig
         print(f"retargeted ({args.mode}): alignment scale {run_.result.scale:.3f}, envelope "

@@ -206,7 +206,8 @@ def retarget_report_files(rig_path: Path, poses_path: Path, take_path: Path, lan
     check_outputs(written, force, inputs=[rig_path, poses_path, take_path, landmarks_path, mesh_path])
     reference = load_rig(rig_path, prim)
     target = load_target_poses(poses_path)
-    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path, units, creature=preset == "creature")
+    creature = preset == "creature"
+    take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path, units, creature=creature)
     # The target's neutral frame: the poses file's own landmarks (as `usdjaw retarget` uses), else --landmarks.
     adapt_landmarks = target.landmarks if target.landmarks is not None else landmarks
     results = {
