@@ -271,7 +271,9 @@ def _draw_scale(rng: np.random.Generator) -> tuple[float, float, float]:
         s = rng.uniform(low, high, 3)
         if s.max() <= CREATURE_ANISOTROPY * s.min():
             return (float(s[0]), float(s[1]), float(s[2]))
-    return (float(low),) * 3  # unreachable in practice: about 3 draws in 5 pass
+    # About 3 draws in 5 pass, so this is ~1e-20 likely; never silently fall back to a human scale.
+    raise InputError(f"random creature: no per-axis scale within {CREATURE_ANISOTROPY:g}x anisotropy in "
+                     f"{MAX_DRAWS} draws; try another seed")
 
 
 def _build(name: str, kind: str, seed: int, p: dict[str, float], scale: tuple[float, float, float]) -> Anatomy:
