@@ -35,9 +35,9 @@ import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
-from usdjaw.errors import InputError, OutputError, OutputExistsError, UsdjawError
+from usdjaw.errors import OutputError, OutputExistsError, UsdjawError
 
-__all__ = ["USD_SUFFIXES", "check_outputs", "check_input_file", "atomic_outputs", "one_unit", "leftovers", "remove_leftovers",
+__all__ = ["USD_SUFFIXES", "check_outputs", "atomic_outputs", "one_unit", "leftovers", "remove_leftovers",
            "OutputError"]
 
 _TMP_TAG, _OLD_TAG = "usdjaw-tmp", "usdjaw-old"
@@ -351,15 +351,3 @@ def _publish(temps: list[Path], finals: list[Path], force: bool) -> None:
     for _, aside in moved:
         with contextlib.suppress(OSError):
             aside.unlink()
-
-
-def check_input_file(path: os.PathLike | str, what: str) -> Path:
-    """``path`` as a Path if it is a readable file; else an InputError naming it and the fix."""
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{p}: is a folder, not a {what} file; give the file's path")
-    if not p.exists():
-        raise InputError(f"{p}: {what} file not found")
-    if not os.access(p, os.R_OK):
-        raise InputError(f"{p}: {what} file is not readable (permissions)")
-    return p
