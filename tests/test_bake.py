@@ -186,10 +186,7 @@ def test_bake_refusals(asset, tmp_path):
     bare = tmp_path / "bare.usda"
     stage = Usd.Stage.CreateNew(str(bare))
     stage.Save()
-    with pytest.raises(InputError, match="metersPerUnit is 0.01"):  # USD's fallback: centimetres
-        write_animation(out, bare, times, poses, fx.frame())
-    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
-    stage.Save()
+    # Any units bake (tests/test_attach.py); a layer without a rig does not.
     with pytest.raises(InputError, match="exactly one JawRig"):
         write_animation(out, bare, times, poses, fx.frame())
     assert not out.exists()

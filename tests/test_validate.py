@@ -105,11 +105,12 @@ BROKEN = {
     "usdjaw:skeleton": (_target("jaw:skeleton", Sdf.Path("/Character/Nope")), "does not exist"),
     "usdjaw:skeleton-type": (_target("jaw:skeleton", SKULL_PATH), "a Mesh, not a Skeleton"),
     "usdjaw:joint": (_set("jaw:joint", "skull/tongue"), "'skull/tongue' is not a joint"),
-    "usdjaw:joint-rest": (_moved_rest, "differs from jaw:frame by up to 0.5 mm"),
+    "usdjaw:joint-rest": (_moved_rest, "differs from the one the rig was placed on (jaw:frame for usdjaw's characters) by up to 0.5 mm"),
     "usdjaw:mandible": (_target("jaw:mandible", SKELETON_PATH), "a Skeleton, not a Mesh"),
     # usdjaw:types reports the same hand edit (the rig reader refuses it too).
     "usdValidation:AttributeTypeMismatch": (_float_sigmas, "jaw:rbf:sigmas", {"usdjaw:types"}),
-    "usdGeomValidators:StageMetadataChecker": (_no_units, "metersPerUnit"),
+    # Read as centimetres, the chin lies ten times as far from the mandible.
+    "usdGeomValidators:StageMetadataChecker": (_no_units, "metersPerUnit", {"usdjaw:placement"}),
 }
 
 

@@ -25,17 +25,19 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pxr import Sdf, UsdSkel, Vt
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from usdjaw.author.controls import ControlCurves, write_control_curves
-from usdjaw.author.convert import joint_components, numpy_matrix_array
-from usdjaw.author.rig_prim import JOINT, find_jaw_rigs, read_rig_skeleton
+from usdjaw.author.convert import joint_components, numpy_matrix, numpy_matrix_array
+from usdjaw.author.rig_prim import FRAME, JOINT, find_jaw_rigs, read_rig_skeleton
+from usdjaw.author.placement import joint_rest_offset_mm
+from usdjaw.author.skel_asset import instance_root
 from usdjaw.author.stage import create_layer, millimetres_per_unit, open_stage, write_layer
 from usdjaw.errors import InputError
 from usdjaw.io.atomic import check_outputs
 from usdjaw.solve.transforms import RIGID_TOLERANCE, check_transforms, rigidity_error
 
-__all__ = ["ANIMATION_NAME", "FRAME_TOLERANCE_MM", "define_skel_animation", "write_animation"]
+__all__ = ["ANIMATION_NAME", "FRAME_TOLERANCE_MM", "animation_site", "asset_reference", "define_skel_animation", "write_animation"]
 
 #: Name of the SkelAnimation prim, a sibling of the Skeleton.
 ANIMATION_NAME = "JawAnimation"
@@ -57,10 +59,20 @@ def _check_times(times: ArrayLike, count: int) -> np.ndarray:
     return t
 
 
-def _asset_reference(asset: Path, out: Path) -> str:
+def asset_reference(asset: Path, out: Path) -> str:
     """``asset`` relative to ``out``'s folder, anchored (``./`` or ``../``), with forward slashes."""
     relative = Path(os.path.relpath(asset.resolve(), out.resolve().parent)).as_posix()
     return relative if relative.startswith("../") else f"./{relative}"
+
+
+def animation_site(skeleton: Usd.Prim) -> tuple[Sdf.Path, Sdf.Path]:
+    """Where the SkelAnimation goes and which prim binds it: beside the skeleton, bound on it; for a
+    skeleton inside an instance, beside the instance, bound on the instance prim (``skel:animationSource``
+    is inherited, so each instance can play its own animation)."""
+    owner = instance_root(skeleton)
+    if owner is None:
+        return skeleton.GetPath().GetParentPath().AppendChild(ANIMATION_NAME), skeleton.GetPath()
+    return owner.GetPath().GetParentPath().AppendChild(f"{owner.GetName()}_{ANIMATION_NAME}"), owner.GetPath()
 
 
 def define_skel_animation(
@@ -171,11 +183,7 @@ def write_animation(
         raise InputError(f"frame must have shape (4, 4), got {c.shape}")
 
     asset = open_stage(asset_file)
-    if millimetres_per_unit(asset) != 1.0:
-        raise InputError(
-            f"{asset_file}: metersPerUnit is {millimetres_per_unit(asset) / 1000:g}; an animation layer over it "
-            "would have to be in those units too; bake over a usdjaw character (millimetres)"
-        )
+    mm = millimetres_per_unit(asset)
     rigs = find_jaw_rigs(asset)
     if len(rigs) != 1:
         raise InputError(f"{asset_file}: needs exactly one JawRig prim to bake, found {len(rigs)}")
@@ -184,36 +192,53 @@ def write_animation(
     joints = list(skeleton.GetJointsAttr().Get() or [])
     joint = rig.GetAttribute(JOINT).Get()
     parent = joint.rpartition("/")[0]
-    if joint not in joints or parent not in joints:
+    if joint not in joints or (parent and parent not in joints):
         raise InputError(
             f"{asset_file}: skeleton {skeleton.GetPath()} must hold the rig's joint {joint!r} and its parent "
             f"{parent!r}; its joints are {joints}"
         )
-    rest = numpy_matrix_array(skeleton.GetRestTransformsAttr().Get())
+    rest = numpy_matrix_array(skeleton.GetRestTransformsAttr().Get() or [])
     if len(rest) != len(joints):
         raise InputError(f"{asset_file}: skeleton {skeleton.GetPath()} has {len(rest)} rest transforms for {len(joints)} joints")
-    off = float(np.abs(rest[joints.index(joint)] - c).max())
+    at_rest = rest[joints.index(joint)]
+    # usdjaw's own characters: C must be the jaw joint's rest (the old check); attached rigs: the
+    # rest must be the one recorded at attach time, and C the rig's frame.
+    reference_c = numpy_matrix(rig.GetAttribute(FRAME).Get())
+    reference_c[:3, 3] *= mm
+    off = max(joint_rest_offset_mm(rig, at_rest), float(np.abs(reference_c - c).max()))
     if off > FRAME_TOLERANCE_MM:
         raise InputError(
-            f"the frame C differs from the rest transform of joint {joint!r} in {asset_file} by up to {off:.3g} mm; "
-            "bake with the rig the asset was written with"
+            f"the frame C differs from the rest transform of joint {joint!r} in {asset_file} (or from the one the "
+            f"rig was attached to) by up to {off:.3g} mm; bake with the rig the asset was written with"
         )
-    anim_path = skeleton.GetPath().GetParentPath().AppendChild(ANIMATION_NAME)
+    anim_path, bound_at = animation_site(skeleton.GetPrim())
     if asset.GetPrimAtPath(anim_path):
         raise InputError(f"{asset_file}: already has a prim at {anim_path}, where the animation would go")
+    source_rel = UsdSkel.BindingAPI(asset.GetPrimAtPath(bound_at)).GetAnimationSourceRel()
+    if source_rel and source_rel.GetTargets():
+        raise InputError(f"{asset_file}: {bound_at} already binds the animation {source_rel.GetTargets()[0]}; a "
+                         "skeleton plays one animation: bake over a layer without it")
 
-    reference = _asset_reference(asset_file, out)
+    reference = asset_reference(asset_file, out)
     if comment is None:
         comment = f"usdjaw bake: {len(t)} frames ({t[0]:g} to {t[-1]:g}) of jaw animation over {reference}"
-    layer = create_layer(asset.GetRootLayer().defaultPrim, comment, fps or asset.GetTimeCodesPerSecond())
+    layer = create_layer(asset.GetRootLayer().defaultPrim, comment, fps or asset.GetTimeCodesPerSecond(),
+                         mm / 1000.0, str(UsdGeom.GetStageUpAxis(asset)))
     layer.subLayerPaths.append(reference)
     layer.startTimeCode, layer.endTimeCode = float(t[0]), float(t[-1])
-    local = np.empty((len(t), 2, 4, 4))
-    local[:, 0] = rest[joints.index(parent)]
-    local[:, 1] = jaw @ c
+    # The rig's poses J act in the jaw joint's parent space (mm); the joint's local
+    # transform is J (in stage units) times its rest transform.
+    jaw_units = jaw.copy()
+    if mm != 1.0:
+        jaw_units[:, :3, 3] /= mm
+    names = [parent, joint] if parent else [joint]
+    local = np.empty((len(t), len(names), 4, 4))
+    if parent:
+        local[:, 0] = rest[joints.index(parent)]
+    local[:, -1] = jaw_units @ rest[joints.index(joint)]
     with Sdf.ChangeBlock():
-        define_skel_animation(layer, anim_path, [parent, joint], t, local)
-        skel_spec = Sdf.CreatePrimInLayer(layer, skeleton.GetPath())
+        define_skel_animation(layer, anim_path, names, t, local)
+        skel_spec = Sdf.CreatePrimInLayer(layer, bound_at)
         skel_spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["SkelBindingAPI"]))
         source = Sdf.RelationshipSpec(skel_spec, UsdSkel.Tokens.skelAnimationSource, custom=False)
         source.targetPathList.explicitItems = [anim_path]

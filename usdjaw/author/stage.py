@@ -53,7 +53,8 @@ def creator() -> str:
     return f"usdjaw {usdjaw.__version__}"
 
 
-def create_layer(default_prim: str, comment: str, fps: float = DEFAULT_FPS) -> Sdf.Layer:
+def create_layer(default_prim: str, comment: str, fps: float = DEFAULT_FPS, meters_per_unit: float = METERS_PER_UNIT,
+                 up_axis: str = UP_AXIS) -> Sdf.Layer:
     """An anonymous ``.usda`` layer carrying usdjaw's layer metadata.
 
     Parameters
@@ -65,6 +66,9 @@ def create_layer(default_prim: str, comment: str, fps: float = DEFAULT_FPS) -> S
         written at the top of the file.
     fps : float
         ``timeCodesPerSecond`` and ``framesPerSecond`` (time code = frame).
+    meters_per_unit, up_axis : float, str
+        Stage metadata: millimetres and +Y for usdjaw's own assets; a layer
+        over someone else's asset takes the asset's (docs/usd-layout.md#attach-layers).
 
     Returns
     -------
@@ -79,8 +83,8 @@ def create_layer(default_prim: str, comment: str, fps: float = DEFAULT_FPS) -> S
     layer.timeCodesPerSecond = float(fps)
     layer.framesPerSecond = float(fps)
     # metersPerUnit and upAxis are stage metadata on the root layer's pseudo-root.
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, METERS_PER_UNIT)
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UP_AXIS)
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, float(meters_per_unit))
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, up_axis)
     return layer
 
 

@@ -18,7 +18,8 @@ generic validator can know (rule names ``usdjaw:<rule>``):
 ``usdjaw:poses``          the rig poses a 5^3 lattice of sliders finitely and rigidly
 ``usdjaw:controlMode``    ``jaw:controlMode`` is ``sliders`` or ``chin``
 ``usdjaw:skeleton``       ``jaw:skeleton``, when authored, targets one Skeleton
-``usdjaw:joint``          ``jaw:joint`` is one of its joints, rest transform = ``jaw:frame``
+``usdjaw:joint``          ``jaw:joint`` is one of its joints, resting where the rig was placed
+``usdjaw:placement``      the chin point lies on the mandible's rest surface (jaw joint's parent space)
 ``usdjaw:mandible``       ``jaw:mandible``, when authored, targets one Mesh
 ========================  =====================================================
 """
@@ -28,28 +29,32 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdValidation
 
 from usdjaw.author.controls import CONTROL_MODES, MODE_ATTRIBUTE
-from usdjaw.author.convert import numpy_matrix, numpy_matrix_array
+from usdjaw.author.convert import numpy_matrix_array
+from usdjaw.author.placement import (
+    JOINT_REST_TOLERANCE_MM,
+    PLACEMENT_TOLERANCE_MM,
+    joint_rest_offset_mm,
+    rig_chin_offset_mm,
+)
 from usdjaw.author.rig_prim import (
     FRAME,
     JOINT,
+    REFERENCE_POINT,
     MANDIBLE,
     SKELETON,
     find_jaw_rigs,
     jaw_rig_problems,
     schema_version_problem,
 )
-from usdjaw.author.stage import millimetres_per_unit, open_stage
+from usdjaw.author.stage import open_stage
+from usdjaw.errors import UsdjawError
 
-__all__ = ["Issue", "ERROR", "WARNING", "INFO", "JOINT_REST_TOLERANCE_MM", "validate_stage", "validate_file", "has_errors"]
+__all__ = ["Issue", "ERROR", "WARNING", "INFO", "validate_stage", "validate_file", "has_errors"]
 
 ERROR, WARNING, INFO = "error", "warning", "info"
-
-#: How far the jaw joint's rest transform may be from ``jaw:frame`` (mm per matrix entry).
-JOINT_REST_TOLERANCE_MM = 1e-6
 
 _SEVERITY = {
     UsdValidation.ValidationErrorType.Error: ERROR,
@@ -177,15 +182,27 @@ def _joint_issues(rig: Usd.Prim, skeleton: UsdSkel.Skeleton) -> list[Issue]:
     rest = skeleton.GetRestTransformsAttr().Get()
     if rest is None or len(rest) != len(joints):
         return [Issue(ERROR, "usdjaw:joint", str(skeleton.GetPath()), f"has {0 if rest is None else len(rest)} rest transforms for {len(joints)} joints")]
-    scale = millimetres_per_unit(rig.GetStage())
-    off = np.abs(numpy_matrix_array(rest)[joints.index(joint)] - numpy_matrix(rig.GetAttribute(FRAME).Get()))
-    off[:3, 3] *= scale
-    if off.max() > JOINT_REST_TOLERANCE_MM:
+    off = joint_rest_offset_mm(rig, numpy_matrix_array(rest)[joints.index(joint)])
+    if off > JOINT_REST_TOLERANCE_MM:
         return [
             Issue(ERROR, "usdjaw:joint", at,
-                  f"the rest transform of joint {joint!r} differs from {FRAME} by up to {off.max():.3g} mm; "
-                  "the mandible would not follow the rig")
+                  f"the rest transform of joint {joint!r} differs from the one the rig was placed on ({FRAME} for "
+                  f"usdjaw's characters) by up to {off:.3g} mm; the mandible would not follow the rig; attach the "
+                  "rig again ('usdjaw attach')")
         ]
+    return _placement_issues(rig)
+
+
+def _placement_issues(rig: Usd.Prim) -> list[Issue]:
+    try:
+        offset = rig_chin_offset_mm(rig)
+    except UsdjawError as exc:
+        return [Issue(ERROR, "usdjaw:placement", str(rig.GetPath()), f"cannot place the mandible: {exc}")]
+    if offset is not None and offset > PLACEMENT_TOLERANCE_MM:
+        return [Issue(ERROR, "usdjaw:placement", str(rig.GetPath().AppendProperty(REFERENCE_POINT)),
+                      f"{REFERENCE_POINT} lies {offset:.1f} mm from the mandible's rest surface in the jaw joint's "
+                      f"parent space (more than {PLACEMENT_TOLERANCE_MM:g} mm): the rig does not sit on this jaw; "
+                      "attach the rig with 'usdjaw attach' or retarget it to this character")]
     return []
 
 

@@ -19,6 +19,7 @@ COMMANDS = {
     "bake": ("usdjaw.cli.bake", "bake a slider/chin track or the rig's control curves into a SkelAnimation layer"),
     "capture": ("usdjaw.cli.capture", "camera capture: render a synthetic session, calibrate cameras, track marker cubes"),
     "retarget": ("usdjaw.cli.retarget", "adapt a rig to a new character from a few extremal poses (new character layer)"),
+    "attach": ("usdjaw.cli.attach", "layer a rig over a character made elsewhere, driving its own jaw joint"),
     "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
     "validate": ("usdjaw.cli.validate", "check a USD file: UsdValidation plus the JawRig rules; exit 1 on errors"),
     "clean": ("usdjaw.cli.clean", "remove temporary files that killed runs left in output folders"),
