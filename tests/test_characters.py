@@ -12,6 +12,7 @@ import pytest
 from usdjaw.cli import fit as fit_cmd
 from usdjaw.errors import InputError, OutOfMemoryError, UsdjawError, UsdjawWarning
 from usdjaw.io.mesh import load_mesh, load_mesh_vertices
+from usdjaw.errors import MeshError
 from usdjaw.io.units import check_mesh_size
 from usdjaw.pipeline import fit as fit_pipeline
 from usdjaw.pipeline.fit import fit_files
@@ -87,11 +88,15 @@ def test_a_mesh_alone_is_checked_for_a_jaw_size(subject):
         warnings.simplefilter("error")
         check_mesh_size(v, "human.obj")
         check_mesh_size(v * 8, "big.obj", creature=True)
-    with pytest.warns(UsdjawWarning, match=r"metres.obj: .*fine for a creature.*pass --units m"):
+    # A mandible in metres read as mm is 0.18 mm wide: no jaw is, so it is refused, not warned about.
+    with pytest.raises(MeshError, match=r"metres.obj: .*no jaw spans less than 10 or more than 3000 mm; the mesh "
+                       r"looks like it is in m: pass --units m"):
         check_mesh_size(v * 1e-3, "metres.obj")
+    with pytest.warns(UsdjawWarning, match=r"small.obj: .*fine for a creature"):
+        check_mesh_size(v * 0.2, "small.obj")
     with pytest.warns(UsdjawWarning, match=r"big.obj: .*a human mandible spans 80-300 mm"):
         check_mesh_size(v * 8, "big.obj")
-    with pytest.warns(UsdjawWarning, match=r"cm.obj: .*read as m.*pass --units cm"):
+    with pytest.raises(MeshError, match=r"cm.obj: .*read as m.*pass --units cm"):
         check_mesh_size(v * 1e-1 * 1e3, "cm.obj", units="m", creature=True)
 
 

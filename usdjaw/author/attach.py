@@ -38,7 +38,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from usdjaw.author.asset_space import AssetSpace, asset_space
 from usdjaw.author.bake import asset_reference
 from usdjaw.author.character import JOINTS, define_rig_guides
-from usdjaw.author.character_meshes import triangles
+from usdjaw.author.character_meshes import MANDIBLE_NAMES, SKULL_NAMES, triangles
 from usdjaw.author.convert import gf_matrix, gf_matrix_array, numpy_matrix
 from usdjaw.author.placement import PLACEMENT_TOLERANCE_MM, chin_offset_mm, record_joint_rest
 from usdjaw.author.rig_prim import DEFAULT_JOINT, MANDIBLE, RigData, define_jaw_rig
@@ -72,8 +72,6 @@ ALIGNMENTS = ("auto", "mandible", "none")
 #: Name of the JawRig prim the layer defines.
 RIG_NAME = "JawRig"
 
-_MANDIBLE_NAMES = ("mandible", "jaw")
-_SKULL_NAMES = ("skull", "maxilla", "cranium", "head")
 
 
 @dataclass
@@ -242,8 +240,8 @@ def attach_rig(
     space = asset_space(stage, source)
     when = start_time(stage) if time is None else Usd.TimeCode(time)
     joint = find_jaw_joint(stage, source, jaw_joint, when)
-    mandible = find_mesh(stage, source, mandible_prim, _MANDIBLE_NAMES, "mandible", joint)
-    skull = find_mesh(stage, source, skull_prim, _SKULL_NAMES, "skull", exclude=mandible,
+    mandible = find_mesh(stage, source, mandible_prim, MANDIBLE_NAMES, "mandible", joint)
+    skull = find_mesh(stage, source, skull_prim, SKULL_NAMES, "skull", exclude=mandible,
                       required=skull_prim is not None)
     where = f"{source}:{mandible.GetPath()}"
     world = mesh_rest_points(stage, mandible, source, when)

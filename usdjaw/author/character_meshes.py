@@ -11,16 +11,16 @@ from pxr import Usd, UsdGeom
 
 from usdjaw.author.asset_space import AssetSpace, asset_space
 from usdjaw.author.rig_prim import MANDIBLE, find_jaw_rigs
-from usdjaw.author.skel_asset import all_prims, mesh_rest_points, start_time
+from usdjaw.author.skel_asset import find_jaw_joint, find_mesh, mesh_rest_points, start_time
 from usdjaw.author.stage import open_stage
 from usdjaw.solve.transforms import transform_points
-from usdjaw.errors import MeshError
+from usdjaw.errors import InputError, MeshError
 from usdjaw.io.mesh import MESH_SUFFIXES, load_mesh
 
-__all__ = ["CharacterMeshes", "SimpleMesh", "read_character_meshes", "triangles"]
+__all__ = ["MANDIBLE_NAMES", "SKULL_NAMES", "CharacterMeshes", "SimpleMesh", "read_character_meshes", "triangles"]
 
-_MANDIBLE_NAMES = ("mandible", "jaw")
-_SKULL_NAMES = ("skull", "maxilla", "cranium")
+MANDIBLE_NAMES = ("mandible", "jaw")
+SKULL_NAMES = ("skull", "maxilla", "cranium", "head")
 
 
 @dataclass(frozen=True)
@@ -61,21 +61,21 @@ def _mesh(stage: Usd.Stage, prim: Usd.Prim, path: Path, space: AssetSpace, time:
     return SimpleMesh(points, triangles(UsdGeom.Mesh(prim), where), where)
 
 
-def _named(meshes: list[Usd.Prim], names: tuple[str, ...]) -> list[Usd.Prim]:
-    return [p for p in meshes if any(n in p.GetName().lower() for n in names)]
-
-
-def read_character_meshes(path: os.PathLike | str, units: str = "mm", time: float | None = None) -> CharacterMeshes:
+def read_character_meshes(path: os.PathLike | str, units: str = "mm", time: float | None = None, *,
+                          jaw_joint: str | None = None, mandible_prim: str | None = None,
+                          skull_prim: str | None = None) -> CharacterMeshes:
     """The mandible (and skull, if any) of a character: a USD asset or a mandible mesh file.
 
-    In USD the mandible is the target of a JawRig's ``jaw:mandible``, else the
-    one Mesh named like ``*mandible*`` / ``*jaw*``; the skull a Mesh named
-    ``*skull*`` / ``*maxilla*`` / ``*cranium*``. Points are converted to mm
-    and to skull (world) space; a mesh file's coordinates are in ``units``
-    ("mm", "cm" or "m", see :func:`usdjaw.io.mesh.load_mesh`). A USD asset's
+    In USD the mandible is ``mandible_prim``, else the target of a JawRig's
+    ``jaw:mandible``, else the Mesh skinned mostly to the jaw joint
+    (``jaw_joint`` or the joint named like a jaw), else the one Mesh named
+    like ``*mandible*`` / ``*jaw*``; the skull ``skull_prim`` or a Mesh named
+    ``*skull*`` / ``*maxilla*`` / ``*cranium*`` / ``*head*``. A USD asset's
     meshes are read through instance proxies, at their skinned rest or at
     ``time`` (default: the asset's start time), converted from its units and
-    up axis into skull space (:mod:`usdjaw.author.asset_space`).
+    up axis into skull space (:mod:`usdjaw.author.asset_space`). A mesh
+    file's coordinates are in ``units`` ("mm", "cm" or "m", see
+    :func:`usdjaw.io.mesh.load_mesh`).
 
     Raises
     ------
@@ -89,21 +89,20 @@ def read_character_meshes(path: os.PathLike | str, units: str = "mm", time: floa
     stage = open_stage(path)
     space = asset_space(stage, str(path))
     when = start_time(stage) if time is None else Usd.TimeCode(time)
-    meshes = [p for p in all_prims(stage) if p.IsA(UsdGeom.Mesh)]
     mandible = None
-    for rig in find_jaw_rigs(stage):
-        targets = rig.GetRelationship(MANDIBLE).GetTargets()
-        if targets:
-            mandible = stage.GetPrimAtPath(targets[0])
+    if mandible_prim is None:
+        for rig in find_jaw_rigs(stage):
+            targets = rig.GetRelationship(MANDIBLE).GetTargets()
+            if targets:
+                mandible = stage.GetPrimAtPath(targets[0])
     if mandible is None:
-        found = _named(meshes, _MANDIBLE_NAMES)
-        if len(found) != 1:
-            listed = ", ".join(str(p.GetPath()) for p in (found or meshes)) or "none"
-            raise MeshError(
-                f"{path}: cannot tell which Mesh is the mandible (candidates: {listed}); name it '*mandible*' "
-                "or pass the mandible as an OBJ/PLY/STL"
-            )
-        mandible = found[0]
-    skulls = [p for p in _named(meshes, _SKULL_NAMES) if p != mandible]
+        try:
+            joint = find_jaw_joint(stage, str(path), jaw_joint, when)
+        except InputError:
+            if jaw_joint is not None:
+                raise
+            joint = None  # a skeleton without a jaw-like joint: find the mandible by its name
+        mandible = find_mesh(stage, str(path), mandible_prim, MANDIBLE_NAMES, "mandible", joint)
+    skull = find_mesh(stage, str(path), skull_prim, SKULL_NAMES, "skull", exclude=mandible, required=False)
     return CharacterMeshes(_mesh(stage, mandible, path, space, when),
-                           _mesh(stage, skulls[0], path, space, when) if skulls else None)
+                           _mesh(stage, skull, path, space, when) if skull is not None else None)

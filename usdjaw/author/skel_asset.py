@@ -124,7 +124,8 @@ def _pick_joint(joints: list[str], given: str | None, where: str) -> int | None:
 
 def find_jaw_joint(stage: Usd.Stage, source: str, given: str | None = None,
                    time: Usd.TimeCode = Usd.TimeCode.Default()) -> JawJoint | None:
-    """The jaw joint of the asset's skeleton: ``given`` (a joint path or name), else one of the common names.
+    """The jaw joint of the asset's skeleton: ``given`` (a joint path or name, or ``SKELETON_PATH:JOINT``),
+    else the one joint with a common jaw name (:data:`JAW_JOINT_NAMES`).
 
     Returns None when the asset has no Skeleton (and nothing was given).
 
@@ -136,6 +137,13 @@ def find_jaw_joint(stage: Usd.Stage, source: str, given: str | None = None,
         the message lists the joints.
     """
     skeletons = _skeletons(stage)
+    if given is not None and given.startswith("/") and ":" in given:
+        # SKELETON_PATH:JOINT picks one skeleton, e.g. one instance of a character in a shot.
+        where, given = given.split(":", 1)
+        skeletons = [s for s in skeletons if str(s.GetPath()) == where]
+        if not skeletons:
+            raise InputError(f"{source}: no Skeleton at {where}; the skeletons are "
+                             f"{', '.join(str(s.GetPath()) for s in _skeletons(stage)) or 'none'}")
     if not skeletons:
         if given is not None:
             raise InputError(f"{source}: has no Skeleton, so there is no joint {given!r}; leave --jaw-joint out "

@@ -23,7 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("rig", type=Path, help="layer with the JawRig (fitted, or retargeted to this character)")
     parser.add_argument("--character", type=Path, required=True, help="the character asset (.usd/.usda/.usdc)")
-    parser.add_argument("--jaw-joint", help="the jaw joint's path or name (default: the joint named like a jaw)")
+    parser.add_argument("--jaw-joint", help="the jaw joint: its path or name, or SKELETON_PATH:JOINT when the asset has several skeletons (default: the joint named like a jaw)")
     parser.add_argument("--mandible-prim", help="the mandible Mesh's prim path (default: the mesh skinned to the "
                         "jaw joint, else the one named like a mandible)")
     parser.add_argument("--skull-prim", help="the skull Mesh's prim path (used when the asset has no Skeleton)")

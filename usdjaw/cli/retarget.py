@@ -22,7 +22,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="usdjaw retarget",
         description="Adapt the JawRig in RIG to a new character from its measured extremal poses and write a "
-        "new character layer: the adapted rig over the character's meshes (--character), or a standalone rig.",
+        "new layer: for a USD --character, a layer over the asset (referenced, never copied) whose rig drives "
+        "the character's own jaw joint in its units and up axis; for an OBJ/PLY/STL mandible, a usdjaw "
+        "character with that mesh; without --character, a standalone rig. The poses are in the character's "
+        "skull space (docs/file-formats.md#target-poses-json).",
     )
     parser.add_argument("rig", type=Path, help="reference rig (.usda with a JawRig)")
     parser.add_argument("--poses", type=Path, required=True, help="target poses JSON (front, back, left, right, down)")
@@ -36,6 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--character", type=Path, help="target character: USD asset or mandible mesh (OBJ/PLY/STL)")
     parser.add_argument("--units", choices=MESH_UNITS, default="mm",
                         help="units of an OBJ/PLY/STL --character mesh (default mm; USD assets carry their own)")
+    parser.add_argument("--jaw-joint", help="a USD --character's jaw joint: path or name, or SKELETON_PATH:JOINT "
+                        "(default: the joint named like a jaw)")
+    parser.add_argument("--mandible-prim", help="a USD --character's mandible Mesh prim path")
+    parser.add_argument("--skull-prim", help="a USD --character's skull Mesh prim path")
+    parser.add_argument("--time", type=float, help="time code of a USD --character's placement (default: its start)")
     parser.add_argument("--prim", help="JawRig prim path when the rig file holds several")
     parser.add_argument("-o", "--output", type=Path, required=True, help="new character layer (.usda)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing output")
@@ -46,7 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     lambdas = {name: getattr(args, f"lambda_{name}") for name in LAMBDAS}
     run_ = retarget_file(args.rig, args.poses, args.output, mode=args.mode, preset=args.preset, lambdas=lambdas,
-                         character=args.character, units=args.units, prim=args.prim, force=args.force,
+                         character=args.character, units=args.units, prim=args.prim, jaw_joint=args.jaw_joint,
+                         mandible_prim=args.mandible_prim, skull_prim=args.skull_prim, time=args.time,
+                         force=args.force,
                          progress=terminal_progress(args.quiet))
     if not args.quiet:
         rig = run_.result.rig

@@ -25,7 +25,7 @@ from usdjaw.solve.procrustes import kabsch
 from usdjaw.solve.retarget import TargetPose
 from usdjaw.solve.transforms import rigidity_error, transform_points
 
-__all__ = ["RIGID_TOLERANCE_MM", "TargetPoses", "load_target_poses"]
+__all__ = ["RIGID_TOLERANCE_MM", "TargetPoses", "load_target_poses", "check_poses_on_mesh"]
 
 #: How far annotated points may sit from the best rigid motion of their neutral positions, or
 #: a given chin from the given transform, before the pose is refused (clicks are ~0.1 mm apart).
@@ -154,6 +154,65 @@ def _pose(entry: object, index: int, source: str, mm: float, neutral_chin: np.nd
     return TargetPose(name=name, chin=chin, transform=transform, sliders=sliders)
 
 
+def _check_sides(poses: list[TargetPose], landmarks: Landmarks | None, source: str) -> None:
+    """Refuse a mirrored pose set: skull space's +X is the subject's left (docs/conventions.md#skull-space)."""
+    named = {p.name: p for p in poses}
+    if "left" in named and "right" in named:
+        left, right = named["left"].chin[0], named["right"].chin[0]
+        if not left > right:
+            raise InputError(
+                f"{source}: the 'left' pose's chin (x = {left:.1f} mm) is not to the left (+x) of the 'right' pose's "
+                f"(x = {right:.1f} mm): the pose set is mirrored; swap 'left' and 'right', or express the poses in "
+                "skull space (+x to the subject's left, +y up, +z forward)")
+    if landmarks is not None:
+        left, right = landmarks.condyle_left[0], landmarks.condyle_right[0]
+        if not left > right:
+            raise InputError(f"{source}: landmarks: condyle_left (x = {left:.1f} mm) is not to the left (+x) of "
+                             f"condyle_right (x = {right:.1f} mm): the landmarks are mirrored")
+
+
+def check_poses_on_mesh(target: TargetPoses, vertices: np.ndarray, faces: np.ndarray, mesh_source: str,
+                        tolerance_mm: float = 5.0) -> None:
+    """Refuse poses that do not belong to the mesh: neutral landmarks off its surface, chins out of reach.
+
+    Parameters
+    ----------
+    target : TargetPoses
+    vertices, faces : ndarray, (V, 3) mm and (F, 3)
+        The character's mandible at rest, in the poses' skull space.
+    mesh_source : str
+    tolerance_mm : float
+        How far a neutral landmark (or a whole pose's chin moved back to rest) may lie from the surface.
+
+    Raises
+    ------
+    InputError
+        Naming the pose (or landmark), its distance and the fix.
+    """
+    from usdjaw.solve.surface_distance import distances_to_surface
+
+    v = np.asarray(vertices, dtype=np.float64)
+    reach = 0.5 * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    checks = []  # (what, point, limit)
+    if target.landmarks is not None:
+        checks.append(("landmark 'chin'", target.landmarks.chin, tolerance_mm))
+    for pose in target.poses:
+        if pose.transform is not None:
+            rest = transform_points(np.linalg.inv(pose.transform), pose.chin[None])[0]
+            checks.append((f"pose {pose.name!r} (its chin moved back to rest)", rest, tolerance_mm))
+        else:
+            checks.append((f"pose {pose.name!r}", pose.chin, reach))
+    if not checks:
+        return
+    distances = distances_to_surface(np.stack([c[1] for c in checks]), v, faces)
+    for (what, _, limit), distance in zip(checks, distances):
+        if distance > limit:
+            raise InputError(
+                f"{target.source}: {what} lies {distance:.1f} mm from the mandible {mesh_source} (more than "
+                f"{limit:.0f} mm): the poses were measured on another character or in another space; measure them "
+                "on this mesh, in its skull space (docs/file-formats.md#target-poses-json)")
+
+
 def load_target_poses(path: os.PathLike | str) -> TargetPoses:
     """Read and validate a poses file.
 
@@ -188,4 +247,5 @@ def load_target_poses(path: os.PathLike | str) -> TargetPoses:
     neutral_chin = None if landmarks is None else landmarks.chin
     mm = UNITS_TO_MM[units]
     poses = [_pose(entry, i, str(path), mm, neutral_chin) for i, entry in enumerate(data["poses"])]
+    _check_sides(poses, landmarks, str(path))
     return TargetPoses(poses=poses, landmarks=landmarks, source=str(path), sha256=hashlib.sha256(raw).hexdigest())

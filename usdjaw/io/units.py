@@ -13,7 +13,7 @@ import warnings
 
 import numpy as np
 
-from usdjaw.errors import InputError, UsdjawWarning
+from usdjaw.errors import InputError, MeshError, UsdjawWarning
 from usdjaw.io.landmarks import UNITS_TO_MM, likely_units
 from usdjaw.solve.landmarks import check_landmarks as as_landmarks
 
@@ -57,10 +57,12 @@ def _units_hint(diagonal_mm: float, typical_mm: float, units: str) -> str:
 
 
 def check_mesh_size(vertices: np.ndarray, mesh_source: str, units: str = "mm", creature: bool = False) -> None:
-    """Warn when a mandible mesh alone is not jaw-sized (its bounding-box diagonal).
+    """Warn when a mandible mesh alone is not human-sized; refuse one no jaw could be (its bounding-box diagonal).
 
-    A warning, not an error: with no landmarks to compare with, a mesh of an
-    unusual character may be right. :func:`check_mesh_matches_landmarks`
+    Outside the human range but inside the creature range a warning, not an
+    error: with no landmarks to compare with, a mesh of an unusual character
+    may be right. Outside the creature range (a mesh in metres read as mm is
+    0.2 mm wide) a :class:`~usdjaw.errors.MeshError`. :func:`check_mesh_matches_landmarks`
     refuses a mesh that disagrees with the landmarks.
 
     Parameters
@@ -83,6 +85,13 @@ def check_mesh_size(vertices: np.ndarray, mesh_source: str, units: str = "mm", c
     lo, hi = CREATURE_MANDIBLE_MM if creature else HUMAN_MANDIBLE_MM
     if lo <= diagonal <= hi:
         return
+    low, high = CREATURE_MANDIBLE_MM
+    if not low <= diagonal <= high:
+        # No jaw of any animal is this size: the units are wrong, and every result would be too.
+        raise MeshError(
+            f"{mesh_source}: the mesh spans {diagonal:.4g} mm (bounding-box diagonal, read as {units}); no jaw spans "
+            f"less than {low:g} or more than {high:g} mm{_units_hint(diagonal, _TYPICAL_MANDIBLE_MM, units) or '; check its units'}"
+        )
     kind = "a creature's" if creature else "a human"
     also = "" if creature else " (fine for a creature)"
     warnings.warn(
