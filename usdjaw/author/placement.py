@@ -10,7 +10,7 @@ a rig attached with the wrong placement (chin points 150 mm off the mesh).
 from __future__ import annotations
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Usd, UsdGeom, UsdSkel, Vt
 
 from usdjaw.author.character_meshes import triangles
 from usdjaw.author.convert import numpy_matrix
@@ -37,7 +37,7 @@ _JOINT_REST_KEY = "usdjaw:jointRest"
 
 def record_joint_rest(rig: Usd.Prim, rest: np.ndarray) -> None:
     """Remember the jaw joint's rest transform ``(4, 4)`` (stage units) the rig was placed on."""
-    rig.SetCustomDataByKey(_JOINT_REST_KEY, [float(x) for x in np.asarray(rest, dtype=np.float64).reshape(-1)])
+    rig.SetCustomDataByKey(_JOINT_REST_KEY, Vt.DoubleArray.FromNumpy(np.asarray(rest, dtype=np.float64).reshape(-1)))
 
 
 def expected_joint_rest(rig: Usd.Prim) -> np.ndarray:

@@ -10,16 +10,29 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 
 from usdjaw.cli.terminal import last_signal, stop_signals, write_crash_report
-from usdjaw.errors import UsdjawError
+from usdjaw.errors import UsdjawError, UsdjawWarning
 
 __all__ = ["EXIT_OK", "EXIT_ERROR", "EXIT_INTERRUPTED", "run_command"]
 
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_INTERRUPTED = 130
+
+
+def _warning_line(prog: str, fallback: Callable) -> Callable:
+    """Show usdjaw's warnings as one line, like its errors (a TD reads the message, not our source line)."""
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, UsdjawWarning):
+            print(f"{prog}: warning: {message}", file=file or sys.stderr)
+        else:
+            fallback(message, category, filename, lineno, file, line)
+
+    return show
 
 
 def run_command(
@@ -35,7 +48,8 @@ def run_command(
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with stop_signals():
+        with stop_signals(), warnings.catch_warnings():
+            warnings.showwarning = _warning_line(parser.prog, warnings.showwarning)
             return run(args)
     except UsdjawError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
