@@ -75,3 +75,77 @@ def test_blender_poses_the_mandible_like_the_rig(tmp_path):
         # Honesty checks: neither the unconverted points nor the rest pose would pass.
         assert np.abs(evaluated[frame] - expected_mm * 0.001).max() * 1000.0 > 1.0
         assert np.abs(evaluated[frame] - usd_to_blender(v_m)).max() * 1000.0 > 1.0
+
+
+def _run_blender(python: str, script: Path, spec: dict, folder: Path, name: str) -> None:
+    path = folder / f"{name}.json"
+    path.write_text(json.dumps(spec))
+    result = subprocess.run([python, str(script), str(path)], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_a_blender_made_character_is_driven_by_reference(tmp_path):
+    """Blender authors the asset (armature, skinned meshes, metres, Z up); usdjaw layers a rig over it."""
+    python = _blender_python()
+    if python is None:
+        pytest.skip(f'bpy is not installed: pip install "bpy==4.5.*" (Python 3.11), or set {BLENDER_PYTHON_ENV}')
+    import hashlib
+
+    import foreign_assets as fa
+    from pxr import Sdf, Usd, UsdGeom
+
+    from usdjaw.author.rig_files import load_rig
+    from usdjaw.pipeline.attach import attach_file
+    from usdjaw.pipeline.bake import bake_file
+    from usdjaw.solve.transforms import transform_points
+
+    v_m, f_m = fx.mandible()
+    v_s, f_s = fx.skull()
+    lm = fx.landmarks()
+    np.savez(tmp_path / "meshes.npz", skull_vertices=v_s, skull_faces=f_s, mandible_vertices=v_m,
+             mandible_faces=f_m, condyles=np.stack([lm["condyle_left"], lm["condyle_right"]]), chin=lm["chin"])
+    offset = [0.3, -0.2, 1.6]  # a standing character's head, metres
+    asset = tmp_path / "blender_head.usd"
+    _run_blender(python, Path(__file__).with_name("blender_character.py"),
+                 {"meshes": str(tmp_path / "meshes.npz"), "out": str(asset), "offset": offset}, tmp_path, "make")
+    before = hashlib.sha256(asset.read_bytes()).hexdigest()
+
+    rig = fx.write_test_character(tmp_path)
+    attached = attach_file(rig, asset, tmp_path / "attach.usda")
+    assert attached.joint.endswith("jaw") and attached.alignment == "mandible" and not attached.created_skeleton
+    frames = list(range(1, 7))
+    sliders = np.random.default_rng(5).uniform(0.0, 1.0, (len(frames), 3))
+    curves = tmp_path / "sliders.csv"
+    curves.write_text("frame,sx,sy,sz\n" + "".join(f"{f},{a!r},{b!r},{c!r}\n" for f, (a, b, c)
+                                                  in zip(frames, sliders.tolist())))
+    bake_file(tmp_path / "attach.usda", tmp_path / "anim.usda", curves=curves, kind="sliders")
+    assert hashlib.sha256(asset.read_bytes()).hexdigest() == before
+
+    stage = Usd.Stage.Open(str(tmp_path / "anim.usda"))
+    assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    meshes = {p.GetName(): p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)}
+    asset_layer = Sdf.Layer.FindOrOpen(str(tmp_path / "attach.usda"))
+    assert not fa.layer_copies_points(asset_layer, [str(p.GetPath()) for p in meshes.values()])
+    root = str(meshes["Mandible"].GetPath().GetParentPath().GetParentPath())
+    reference = load_rig(rig)
+    want = {f: fa.world_from_skull(transform_points(reference.pose_from_sliders(s).reshape(4, 4), v_m), 1000.0,
+                                   "Z", np.array(offset)) for f, s in zip(frames, sliders)}
+    head_rest = fa.world_from_skull(v_s, 1000.0, "Z", np.array(offset))
+    for f in frames:
+        got = fa.skinned_world_points(stage, root, str(meshes["Mandible"].GetPath()), f)
+        assert np.linalg.norm(got - want[f], axis=1).max() * 1000.0 < TOLERANCE_MM, f
+        head = fa.skinned_world_points(stage, root, str(meshes["Skull"].GetPath()), f)
+        assert np.linalg.norm(head - head_rest, axis=1).max() * 1000.0 < TOLERANCE_MM
+
+    # Blender imports the shot and evaluates the armature: the mandible follows, the head stays.
+    for name, expected in (("Mandible", want), ("Skull", {f: head_rest for f in frames})):
+        out = tmp_path / f"{name}.npz"
+        _run_blender(python, CHECK_SCRIPT, {"usd": str(tmp_path / "anim.usda"), "object": name, "frames": frames,
+                                            "out": str(out)}, tmp_path, f"check_{name}")
+        with np.load(out) as seen:
+            for f in frames:
+                error_mm = np.linalg.norm(seen[f"frame_{f}"] - expected[f], axis=1).max() * 1000.0
+                assert error_mm < TOLERANCE_MM, f"{name} frame {f}: {error_mm:.3g} mm"
+            if name == "Mandible":  # honesty: the jaw really moves, so matching the rest pose would fail
+                rest = fa.world_from_skull(v_m, 1000.0, "Z", np.array(offset))
+                assert min(np.linalg.norm(seen[f"frame_{f}"] - rest, axis=1).max() for f in frames) * 1000.0 > 1.0
