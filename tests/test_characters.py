@@ -71,6 +71,32 @@ def test_a_mesh_in_metres_with_units_m_fits_the_same_rig(meshes, subject_dir, tm
         np.testing.assert_allclose(x["errors"], y["errors"], rtol=0, atol=1e-9)
 
 
+def test_a_usd_asset_in_cm_and_z_up_fits_the_same_rig_as_the_obj(meshes, subject, subject_dir, tmp_path):
+    """``fit --mesh ASSET.usd``: the mandible is read in the asset's units and up axis, at its placement."""
+    from pxr import Usd, UsdGeom, Vt
+
+    from foreign_assets import world_from_skull
+
+    asset = tmp_path / "head.usda"
+    stage = Usd.Stage.CreateNew(str(asset))
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    mesh = UsdGeom.Mesh.Define(stage, "/Head/LowerJaw")
+    points = world_from_skull(subject.mandible.vertices, 10.0, "Z", np.zeros(3))
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(subject.mandible.faces)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(subject.mandible.faces, np.int32).ravel()))
+    stage.Save()
+    common = dict(rig="3dof", n_centers=None)
+    fit_files(subject_dir / "corpus.npz", subject_dir / "landmarks.json", mesh_path=meshes[0],
+              out_dir=tmp_path / "obj", **common)
+    fit_files(subject_dir / "corpus.npz", subject_dir / "landmarks.json", mesh_path=asset, out_dir=tmp_path / "usd",
+              **common)
+    a, b = (json.loads((tmp_path / d / "fit.json").read_text()) for d in ("obj", "usd"))
+    for key in ("mean_mm", "p95_mm", "max_mm"):
+        assert abs(a["error"][key] - b["error"][key]) < 1e-5, key  # float32 points: ~1e-5 mm at 100 mm
+
+
 def test_a_mesh_in_metres_without_units_names_units_m(meshes, subject_dir, tmp_path, capsys):
     _, m = meshes
     with warnings.catch_warnings():

@@ -25,7 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("corpus", type=Path, help="corpus .npz with 'poses' (F,4,4)")
     parser.add_argument("--landmarks", type=Path, required=True, help="landmarks JSON (condyles, chin)")
-    parser.add_argument("--mesh", type=Path, help="mandible mesh (OBJ/PLY/STL): the character's and the error metric's")
+    parser.add_argument("--mesh", type=Path, help="mandible mesh (OBJ/PLY/STL) or a USD asset holding it: the "
+                        "character's and the error metric's")
+    parser.add_argument("--mandible-prim", help="the mandible Mesh's prim path when --mesh is a USD asset")
     parser.add_argument("--skull", type=Path, help="skull mesh for the character (optional)")
     parser.add_argument("--units", choices=MESH_UNITS, default="mm",
                         help="units of the OBJ/PLY/STL --mesh and --skull coordinates (default mm)")
@@ -54,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     # Bad requests, existing outputs and bad inputs are refused before the fit.
     _check_request(args)
     run_ = fit_files(args.corpus, args.landmarks, rig=args.rig, mesh_path=args.mesh, skull_path=args.skull,
-                     units=args.units, out_dir=args.out, rig_path=args.output, n_centers=args.centers, force=args.force,
+                     units=args.units, out_dir=args.out, rig_path=args.output, n_centers=args.centers,
+                     mandible_prim=args.mandible_prim, force=args.force,
                      progress=terminal_progress(args.quiet))
     if not args.quiet:
         s = run_.fit.evaluation.stats

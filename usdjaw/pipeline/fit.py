@@ -124,6 +124,7 @@ def fit_files(
     out_dir: Path | None = None,
     rig_path: Path | None = None,
     n_centers: int | None = None,
+    mandible_prim: str | None = None,
     force: bool = False,
     progress: Progress | None = None,
 ) -> FitRun:
@@ -138,7 +139,11 @@ def fit_files(
     rig : str
         A name of :data:`usdjaw.solve.rigs.RIGS`.
     mesh_path, skull_path : Path, optional
-        Mandible (the character's and the error metric's) and skull meshes.
+        Mandible (the character's and the error metric's) and skull meshes: OBJ/PLY/STL files, or a
+        USD asset for ``mesh_path`` (its mandible and skull are read in its units and up axis, at their
+        skinned rest; :func:`usdjaw.author.character_meshes.read_character_meshes`).
+    mandible_prim : str, optional
+        The mandible Mesh's prim path in a USD ``mesh_path``.
     units : {"mm", "cm", "m"}
         Units of the mesh files' coordinates (``--units``); converted to mm.
     out_dir : Path, optional
@@ -175,8 +180,7 @@ def fit_files(
     check_outputs([rig_path] if rig_path else [], force, inputs, suffixes=USD_SUFFIXES)
     corpus = load_corpus(corpus_path)
     landmarks = load_landmarks(landmarks_path)
-    mandible = load_mesh(mesh_path, units) if mesh_path else None
-    skull = load_mesh(skull_path, units) if skull_path else None
+    mandible, skull = _meshes(mesh_path, skull_path, units, mandible_prim)
     vertices = None if mandible is None else np.asarray(mandible.vertices, dtype=np.float64)
     kind.check_corpus(len(corpus), corpus.source)
     check_corpus_matches_landmarks(corpus.poses, corpus.source, landmarks, str(landmarks_path))
@@ -193,6 +197,17 @@ def fit_files(
                      f"fitting the {rig} rig to {len(corpus)} frames"):
         return _fit_and_write(corpus, landmarks, rig, vertices, mandible, skull, provenance, out_dir, rig_path,
                               n_centers, force, progress)
+
+
+def _meshes(mesh_path, skull_path, units, mandible_prim):
+    """The mandible and skull: mesh files, or the meshes of a USD asset (mm, skull space)."""
+    if mesh_path is not None and Path(mesh_path).suffix.lower() in USD_SUFFIXES:
+        from usdjaw.author.character_meshes import read_character_meshes
+
+        found = read_character_meshes(mesh_path, mandible_prim=mandible_prim)
+        skull = load_mesh(skull_path, units) if skull_path else found.skull
+        return found.mandible, skull
+    return (load_mesh(mesh_path, units) if mesh_path else None), (load_mesh(skull_path, units) if skull_path else None)
 
 
 def _fit_and_write(corpus, landmarks, rig, vertices, mandible, skull, provenance, out_dir, rig_path, n_centers,
