@@ -47,20 +47,26 @@ def _stage(path: Path, mm_per_unit: float, up: str, root: str) -> Usd.Stage:
 def _mesh(stage, path, points, faces) -> UsdGeom.Mesh:
     mesh = UsdGeom.Mesh.Define(stage, path)
     mesh.CreatePointsAttr(vec3f_array(points))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(faces)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(faces, dtype=np.int32).reshape(-1)))
     mesh.CreateSubdivisionSchemeAttr("none")
     return mesh
 
 
-def write_skinned_asset(path: Path, mm_per_unit: float = 10.0, up: str = "Z", skull_copies: int = 1) -> dict:
+def write_skinned_asset(path: Path, mm_per_unit: float = 10.0, up: str = "Z", skull_copies: int = 1,
+                        meshes: tuple | None = None, placed: bool = True) -> dict:
     """A character with its own skeleton (Root/Head/Jaw), the mandible named ``LowerTeeth``.
+
+    ``meshes`` = (mandible vertices, faces, skull vertices, faces) in skull space, mm (default: the
+    fixtures'); ``placed`` False leaves the root and skeleton untranslated (skull space = world).
 
     Returns ``{"offset": (3,) units, "mm_per_unit", "up", "mandible": path, "skull": path,
     "skeleton": path, "root": path}``; skull-space p is at :func:`world_from_skull` of it.
     """
     stage = _stage(path, mm_per_unit, up, "Char")
     root_offset, skel_offset = np.array([3.0, -2.0, 140.0]), np.array([0.5, 0.25, 1.0])
+    if not placed:
+        root_offset, skel_offset = np.zeros(3), np.zeros(3)
     UsdGeom.Xformable(stage.GetPrimAtPath("/Char")).AddTranslateOp().Set(Gf.Vec3d(*root_offset))
     UsdSkel.Root.Define(stage, "/Char/Rig")
     skeleton = UsdSkel.Skeleton.Define(stage, "/Char/Rig/Skel")
@@ -76,15 +82,16 @@ def write_skinned_asset(path: Path, mm_per_unit: float = 10.0, up: str = "Z", sk
     skel_to_world = np.eye(4)
     skel_to_world[:3, 3] = offset
     geom_bind = _rigid([1, 1, 0], 15, [2, 0, -1])
-    v_m, f_m = fx.mandible()
-    v_s, f_s = fx.skull()
+    v_m, f_m, v_s, f_s = meshes if meshes is not None else (*fx.mandible(), *fx.skull())
     meshes = (("Head", np.concatenate([v_s] * skull_copies), np.concatenate([f_s + k * len(v_s)
                                                                               for k in range(skull_copies)]), 1),
               ("LowerTeeth", v_m, f_m, 2))
     for name, vertices, faces, joint in meshes:
         # Skeleton-space points, then into the mesh's bind space through the inverse geomBindTransform.
         skel_points = transform_points(np.linalg.inv(skel_to_world), world_from_skull(vertices, mm_per_unit, up, offset))
-        mesh = _mesh(stage, f"/Char/Rig/{name}", transform_points(np.linalg.inv(geom_bind), skel_points), faces)
+        local_points = transform_points(np.linalg.inv(geom_bind), skel_points)
+        mesh = _mesh(stage, f"/Char/Rig/{name}", local_points, faces)
+        mesh.CreateExtentAttr(vec3f_array(np.stack([local_points.min(axis=0), local_points.max(axis=0)])))
         binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
         binding.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
         indices = np.tile([joint, joint - 1], (len(vertices), 1)).astype(np.int32)

@@ -57,8 +57,14 @@ def joint_rest_offset_mm(rig: Usd.Prim, rest: np.ndarray) -> float:
 
 
 def chin_offset_mm(chin: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Distance (mm) of ``chin (3,)`` from the surface ``vertices (V, 3)``, ``faces (F, 3)`` (same space, mm)."""
-    return float(distances_to_surface(np.asarray(chin, dtype=np.float64)[None], vertices, faces)[0])
+    """Distance (mm) of ``chin (3,)`` from the surface ``vertices (V, 3)``, ``faces (F, 3)`` (same space, mm).
+
+    Exact beyond :data:`PLACEMENT_TOLERANCE_MM` (where it becomes an error message); within it, the
+    distance to the faces around the nearest vertices (see
+    :func:`usdjaw.solve.surface_distance.distances_to_surface`).
+    """
+    chin = np.asarray(chin, dtype=np.float64)[None]
+    return float(distances_to_surface(chin, vertices, faces, within=PLACEMENT_TOLERANCE_MM)[0])
 
 
 def rig_chin_offset_mm(rig: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> float | None:

@@ -277,8 +277,42 @@ def mesh_rest_points(stage: Usd.Stage, prim: Usd.Prim, source: str,
     return out
 
 
+def _rigid_joint(prim: Usd.Prim) -> int | None:
+    """The one joint a mesh is bound to with full weight everywhere (usdjaw's and many DCCs' rigid
+    bindings), in the skeleton's joint order; None when the skinning blends joints or maps joint order."""
+    binding = UsdSkel.BindingAPI(prim)
+    if binding.GetJointsAttr() and binding.GetJointsAttr().HasAuthoredValue():
+        return None  # a per-mesh joint order: leave the mapping to UsdSkel
+    indices, weights = binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()
+    i = np.asarray(indices.Get(), dtype=np.intp)
+    w = np.asarray(weights.Get(), dtype=np.float64)
+    if i.size == 0 or i.shape != w.shape:
+        return None
+    size = max(indices.GetElementSize(), 1)
+    i, w = i.reshape(-1, size), w.reshape(-1, size)
+    top = np.argmax(w, axis=1)
+    joint = i[np.arange(len(i)), top]
+    if (joint != joint[0]).any() or np.abs(w[np.arange(len(w)), top] - 1.0).max() > 1e-6:
+        return None
+    return int(joint[0])
+
+
 def _skinned_rest(stage, prim, skeleton_path, points, where, time) -> np.ndarray:
     skeleton = UsdSkel.Skeleton(stage.GetPrimAtPath(skeleton_path))
+    joint = _rigid_joint(prim)
+    if skeleton and joint is not None:
+        # Rigid binding: UsdSkel's linear blend skinning reduces to one matrix, applied in float64
+        # (3x faster than ComputeSkinnedPoints on a 700k-vertex mandible, and exact).
+        joints = [str(j) for j in skeleton.GetJointsAttr().Get() or []]
+        bind = skeleton.GetBindTransformsAttr().Get()
+        if 0 <= joint < len(joints) and bind is not None and len(bind) == len(joints):
+            record = jaw_joint_of(skeleton, joints[joint], where, time)
+            geom = UsdSkel.BindingAPI(prim).GetGeomBindTransformAttr()
+            g = numpy_matrix(geom.Get()) if geom and geom.HasAuthoredValue() else np.eye(4)
+            rest = record.parent_rest @ record.rest_local
+            m = record.skeleton_to_world @ rest @ np.linalg.inv(numpy_matrix(bind[joint])) @ g
+            out = np.asarray(points, dtype=np.float64)
+            return out @ m[:3, :3].T + m[:3, 3]
     root = UsdSkel.Root.Find(prim)
     if not skeleton or not root:
         raise MeshError(f"{where}: skinned to {skeleton_path}, which is not a Skeleton under the mesh's SkelRoot")

@@ -51,22 +51,53 @@ def point_triangle_distances(point: np.ndarray, triangles: np.ndarray) -> np.nda
     return np.linalg.norm(closest - point, axis=1)
 
 
-def distances_to_surface(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike) -> np.ndarray:
-    """Distances ``(P,)`` from ``points (P, 3)`` to the surface of ``vertices (V, 3)``, ``faces (F, 3)``."""
-    from scipy.spatial import cKDTree
+def _nearest_faces(point: np.ndarray, vertices: np.ndarray, faces: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the faces around the ``count`` vertices nearest ``point`` (brute force over the vertices)."""
+    d2 = np.einsum("ij,ij->i", vertices - point, vertices - point)
+    near = np.argpartition(d2, min(count, len(d2) - 1))[:count]
+    mask = np.zeros(len(vertices), dtype=bool)
+    mask[near] = True
+    return np.flatnonzero(mask[faces].any(axis=1))
 
+
+def _exhaustive(point: np.ndarray, vertices: np.ndarray, faces: np.ndarray, block: int = 1 << 18) -> float:
+    """The exact distance: every face that can be closer than the nearest vertex, measured."""
+    bound = float(np.sqrt(np.einsum("ij,ij->i", vertices - point, vertices - point).min()))
+    best = bound
+    for start in range(0, len(faces), block):
+        tri = vertices[faces[start:start + block]]
+        centre = tri.mean(axis=1)
+        radius = np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1)
+        # A face lies within its centroid's ball of that radius: farther than the bound, it cannot win.
+        near = np.linalg.norm(centre - point, axis=1) - radius <= best
+        if near.any():
+            best = min(best, float(point_triangle_distances(point, tri[near]).min()))
+    return best
+
+
+def distances_to_surface(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike,
+                         within: float | None = None) -> np.ndarray:
+    """Distances ``(P,)`` from ``points (P, 3)`` to the surface of ``vertices (V, 3)``, ``faces (F, 3)``.
+
+    Parameters
+    ----------
+    within : float, optional
+        When given, a point whose distance to the faces around its 64 nearest
+        vertices is at most ``within`` gets that distance without the
+        exhaustive search: an upper bound of the true distance (and equal to
+        it on any reasonable mesh), enough to show the point lies within
+        ``within``. About 0.1 s on a 3M-vertex mesh instead of seconds.
+    """
     q = np.atleast_2d(np.asarray(points, dtype=np.float64))
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.intp)
-    tri = v[f]
-    edge = float(np.sqrt(max(((tri[:, 0] - tri[:, 1]) ** 2).sum(1).max(), ((tri[:, 1] - tri[:, 2]) ** 2).sum(1).max(),
-                             ((tri[:, 2] - tri[:, 0]) ** 2).sum(1).max())))
-    tree = cKDTree(v)
-    nearest, _ = tree.query(q)
     out = np.empty(len(q))
-    for k, (point, bound) in enumerate(zip(q, nearest)):
-        near = np.zeros(len(v), dtype=bool)
-        near[tree.query_ball_point(point, bound + edge)] = True
-        candidates = np.flatnonzero(near[f].any(axis=1))
-        out[k] = point_triangle_distances(point, tri[candidates]).min() if len(candidates) else bound
+    for k, point in enumerate(q):
+        if within is not None:
+            local = _nearest_faces(point, v, f, 64)
+            if len(local):
+                out[k] = float(point_triangle_distances(point, v[f[local]]).min())
+                if out[k] <= within:
+                    continue
+        out[k] = _exhaustive(point, v, f)
     return out
