@@ -149,3 +149,41 @@ def test_a_blender_made_character_is_driven_by_reference(tmp_path):
             if name == "Mandible":  # honesty: the jaw really moves, so matching the rest pose would fail
                 rest = fa.world_from_skull(v_m, 1000.0, "Z", np.array(offset))
                 assert min(np.linalg.norm(seen[f"frame_{f}"] - rest, axis=1).max() for f in frames) * 1000.0 > 1.0
+
+
+def test_attach_example_on_a_blender_character(tmp_path):
+    """examples/attach_to_character.py, on a character Blender made from the fitted rig's meshes."""
+    python = _blender_python()
+    if python is None:
+        pytest.skip(f'bpy is not installed: pip install "bpy==4.5.*" (Python 3.11), or set {BLENDER_PYTHON_ENV}')
+    import re
+
+    from pxr import Usd, UsdGeom
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    proc = subprocess.run([sys.executable, str(examples / "fit_rig.py"), "--out", str(tmp_path), "--frames", "2000"],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    rig = tmp_path / "jaw_rig.usda"
+    stage = Usd.Stage.Open(str(rig))
+    meshes = {}
+    for name in ("Mandible", "Skull"):
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/Character/{name}"))
+        meshes[f"{name.lower()}_vertices"] = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float64)
+        meshes[f"{name.lower()}_faces"] = np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    rig_prim = stage.GetPrimAtPath("/Character/Rig")
+    frame = np.array(rig_prim.GetAttribute("jaw:frame").Get()).T
+    chin = np.array(rig_prim.GetAttribute("jaw:referencePoint").Get())
+    condyles = np.stack([frame[:3, 3] + 50 * frame[:3, 0], frame[:3, 3] - 50 * frame[:3, 0]])
+    np.savez(tmp_path / "meshes.npz", condyles=condyles, chin=chin, **meshes)
+    asset = tmp_path / "head.usd"
+    _run_blender(python, Path(__file__).with_name("blender_character.py"),
+                 {"meshes": str(tmp_path / "meshes.npz"), "out": str(asset), "offset": [0.0, 0.1, 1.55]},
+                 tmp_path, "make")
+    proc = subprocess.run([sys.executable, str(examples / "attach_to_character.py"), "--rig", str(rig),
+                           "--character", str(asset), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "1 m per unit, Z up" in proc.stdout and "character file unchanged: True" in proc.stdout, proc.stdout
+    travel = float(re.search(r"moves the mandible up to ([0-9.]+) mm", proc.stdout)[1])
+    assert 20.0 < travel < 80.0, proc.stdout  # a human's wide opening
