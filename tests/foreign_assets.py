@@ -101,6 +101,7 @@ def write_skinned_asset(path: Path, mm_per_unit: float = 10.0, up: str = "Z", sk
         binding.CreateGeomBindTransformAttr(gf_matrix(geom_bind))
     stage.Save()
     return {"offset": offset, "skeleton_offset": skel_offset, "mm_per_unit": mm_per_unit, "up": up,
+            "parent_to_world": skel_to_world @ local[0] @ local[1], "jaw_rest": local[2],
             "mandible": "/Char/Rig/LowerTeeth",
             "skull": "/Char/Rig/Head", "skeleton": "/Char/Rig/Skel", "root": "/Char/Rig"}
 

@@ -63,8 +63,21 @@ class AssetSpace:
         return out
 
 
+def _from_layer_stack(stage: Usd.Stage, key: str):
+    """``(value, layer)`` of the first layer under the root that authors stage metadata ``key``."""
+    for layer in stage.GetLayerStack(includeSessionLayers=False)[1:]:
+        if layer.pseudoRoot.HasInfo(key):
+            return layer.pseudoRoot.GetInfo(key), layer
+    return None, None
+
+
 def asset_space(stage: Usd.Stage, source: str) -> AssetSpace:
     """Read ``metersPerUnit`` and ``upAxis`` of ``stage``; warn, naming the fallback, when unauthored.
+
+    USD reads stage metadata from the root layer only. A layer over an asset
+    (a DCC's shot or pose layer) often does not restate them; then the first
+    sublayer that authors them is used, with a warning, because that is what
+    the layer's author meant.
 
     Raises
     ------
@@ -73,12 +86,24 @@ def asset_space(stage: Usd.Stage, source: str) -> AssetSpace:
     """
     mm = millimetres_per_unit(stage)
     if not UsdGeom.StageHasAuthoredMetersPerUnit(stage):
-        warnings.warn(f"{source}: metersPerUnit is not authored; assuming USD's fallback, {mm / 1000:g} "
-                      "(centimetres); author it on the asset if that is wrong", UsdjawWarning, stacklevel=2)
+        value, layer = _from_layer_stack(stage, UsdGeom.Tokens.metersPerUnit)
+        if layer is not None and isinstance(value, (int, float)) and value > 0:
+            mm = float(value) * 1000.0
+            warnings.warn(f"{source}: metersPerUnit is not authored on the root layer; using {value:g} from its "
+                          f"sublayer {layer.identifier}", UsdjawWarning, stacklevel=2)
+        else:
+            warnings.warn(f"{source}: metersPerUnit is not authored; assuming USD's fallback, {mm / 1000:g} "
+                          "(centimetres); author it on the asset if that is wrong", UsdjawWarning, stacklevel=2)
     up = str(UsdGeom.GetStageUpAxis(stage))
     if not stage.HasAuthoredMetadata(UsdGeom.Tokens.upAxis):
-        warnings.warn(f"{source}: upAxis is not authored; assuming {up!r}; author it on the asset if that is "
-                      "wrong", UsdjawWarning, stacklevel=2)
+        value, layer = _from_layer_stack(stage, UsdGeom.Tokens.upAxis)
+        if layer is not None:
+            up = str(value)
+            warnings.warn(f"{source}: upAxis is not authored on the root layer; using {up!r} from its sublayer "
+                          f"{layer.identifier}", UsdjawWarning, stacklevel=2)
+        else:
+            warnings.warn(f"{source}: upAxis is not authored; assuming {up!r}; author it on the asset if that is "
+                          "wrong", UsdjawWarning, stacklevel=2)
     if up not in ("Y", "Z"):
         raise InputError(f"{source}: upAxis is {up!r}; USD allows only 'Y' or 'Z'")
     return AssetSpace(mm, up)

@@ -28,7 +28,12 @@ def build_parser() -> argparse.ArgumentParser:
         "skull space (docs/file-formats.md#target-poses-json).",
     )
     parser.add_argument("rig", type=Path, help="reference rig (.usda with a JawRig)")
-    parser.add_argument("--poses", type=Path, required=True, help="target poses JSON (front, back, left, right, down)")
+    parser.add_argument("--poses", type=Path, required=True,
+                        help="target poses: a JSON file (front, back, left, right, down), or a USD layer in which "
+                        "the character's jaw joint (or mandible) is posed at those time codes (--pose-frames)")
+    parser.add_argument("--pose-frames", help="time codes of the poses in a USD --poses layer, e.g. "
+                        "front=10,back=20,left=30,right=40,down=50[,neutral=1] (default: its customData "
+                        "usdjaw:poseFrames)")
     parser.add_argument("--mode", choices=("full", "reduced"), default="full",
                         help="full: whole poses (transform or landmarks); reduced: chin points only (default full)")
     parser.add_argument("--preset", choices=tuple(RETARGET_PRESETS), default="human",
@@ -53,9 +58,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     lambdas = {name: getattr(args, f"lambda_{name}") for name in LAMBDAS}
+    frames = None
+    if args.pose_frames:
+        from usdjaw.author.dcc_poses import parse_pose_frames
+
+        frames = parse_pose_frames(args.pose_frames)
     run_ = retarget_file(args.rig, args.poses, args.output, mode=args.mode, preset=args.preset, lambdas=lambdas,
                          character=args.character, units=args.units, prim=args.prim, jaw_joint=args.jaw_joint,
                          mandible_prim=args.mandible_prim, skull_prim=args.skull_prim, time=args.time,
+                         pose_frames=frames,
                          force=args.force,
                          progress=terminal_progress(args.quiet))
     if not args.quiet:

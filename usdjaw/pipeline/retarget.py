@@ -41,7 +41,8 @@ def retarget_weights(preset: str = "human", **overrides: float | None) -> Retarg
 def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str = "full", preset: str = "human",
                   lambdas: dict[str, float | None] | None = None, character: Path | None = None, units: str = "mm",
                   prim: str | None = None, jaw_joint: str | None = None, mandible_prim: str | None = None,
-                  skull_prim: str | None = None, time: float | None = None, force: bool = False,
+                  skull_prim: str | None = None, time: float | None = None,
+                  pose_frames: dict[str, float] | None = None, force: bool = False,
                   progress: Progress | None = None) -> RetargetRun:
     """Adapt the JawRig in ``rig_path`` to the target poses and write a new character layer.
 
@@ -50,7 +51,8 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
     rig_path : Path
         Reference rig (.usda with a JawRig).
     poses_path : Path
-        Target poses JSON (front, back, left, right, down).
+        Target poses JSON (front, back, left, right, down), or a USD layer in which an artist posed the
+        character's jaw joint (or mandible) at those poses (:func:`usdjaw.author.dcc_poses.read_dcc_poses`).
     output : Path
         The new character layer (.usda).
     mode : {"full", "reduced"}
@@ -68,7 +70,9 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
         The reference JawRig's prim path when ``rig_path`` holds several.
     jaw_joint, mandible_prim, skull_prim, time : optional
         How to find the USD character's jaw joint and meshes, and when it is placed
-        (:func:`usdjaw.author.attach.attach_rig`).
+        (:func:`usdjaw.author.attach.attach_rig`); also how to read USD poses.
+    pose_frames : dict, optional
+        Pose name -> time code of USD poses (else their ``customData["usdjaw:poseFrames"]``).
     force : bool
     progress : Progress, optional
 
@@ -85,7 +89,12 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
     check_outputs([output], force, inputs=[rig_path, poses_path, character], suffixes=USD_SUFFIXES)
     weights = retarget_weights(preset, **(lambdas or {}))
     reference = load_rig(rig_path, prim)
-    target = load_target_poses(poses_path)
+    if Path(poses_path).suffix.lower() in USD_SUFFIXES:
+        from usdjaw.author.dcc_poses import read_dcc_poses
+
+        target = read_dcc_poses(poses_path, pose_frames, jaw_joint=jaw_joint, mandible_prim=mandible_prim, time=time)
+    else:
+        target = load_target_poses(poses_path)
     meshes = None
     if character:
         meshes = read_character_meshes(character, units, time, jaw_joint=jaw_joint, mandible_prim=mandible_prim,
