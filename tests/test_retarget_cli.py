@@ -106,6 +106,36 @@ def test_bad_poses_fail_clearly_and_write_nothing(files, tmp_path, edit, message
     assert poses.read_bytes() == before
 
 
+def _shifted(d, mm=150.0):
+    """Every point of the poses file moved 150 mm along +z: measured on another character."""
+    def move(point):
+        point[2] += mm
+
+    move(d["landmarks"]["chin"])
+    move(d["landmarks"]["condyle_left"])
+    move(d["landmarks"]["condyle_right"])
+    for pose in d["poses"]:
+        move(pose["chin"])
+        shift = np.eye(4)
+        shift[2, 3] = mm
+        pose["transform"] = (shift @ np.array(pose["transform"]) @ np.linalg.inv(shift)).tolist()
+        for key in ("neutral", "posed"):
+            for point in pose["landmarks"][key]:
+                move(point)
+
+
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_poses_off_the_characters_mesh_are_refused(files, tmp_path, mode):
+    rig, target = files
+    poses = _edited(target, tmp_path, _shifted)
+    out = tmp_path / "never.usda"
+    proc = run_cli("retarget", str(rig), "--poses", str(poses), "--mode", mode, "--character",
+                   str(target / "mandible.obj"), "-o", str(out))
+    assert proc.returncode == 1, proc.stderr
+    assert "lies 1" in proc.stderr and "mm from the mandible" in proc.stderr and "mandible.obj" in proc.stderr, proc.stderr
+    assert not out.exists()
+
+
 def test_poses_file_units_and_landmark_poses(files, tmp_path):
     _, target = files
     reference = load_target_poses(target / "extremal_poses.json")
