@@ -132,7 +132,7 @@ def write_unskinned_asset(path: Path, mm_per_unit: float = 10.0, up: str = "Z",
 def write_instanced_shot(path: Path, asset: Path, offsets: dict[str, tuple[float, float, float]]) -> None:
     """A shot with one instanceable reference to ``asset`` per name, each translated by its offset (units).
 
-    The shot's translate replaces the asset root's own (a stronger opinion on the same prim).
+    The shot's translate comes after the asset root's own (``xformOp:translate:shot``).
     """
     src = Usd.Stage.Open(str(asset))
     stage = Usd.Stage.CreateNew(str(path))
@@ -140,10 +140,11 @@ def write_instanced_shot(path: Path, asset: Path, offsets: dict[str, tuple[float
     UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(src))
     stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/Shot").GetPrim())
     for name, offset in offsets.items():
-        prim = UsdGeom.Xform.Define(stage, f"/Shot/{name}")
-        prim.AddTranslateOp().Set(Gf.Vec3d(*offset))
-        prim.GetPrim().GetReferences().AddReference(asset.name)
-        prim.GetPrim().SetInstanceable(True)
+        # A typeless def: the prim takes the referenced root's type (a SkelRoot stays a SkelRoot).
+        prim = stage.DefinePrim(f"/Shot/{name}")
+        prim.GetReferences().AddReference(asset.name)
+        UsdGeom.Xformable(prim).AddTranslateOp(opSuffix="shot").Set(Gf.Vec3d(*offset))
+        prim.SetInstanceable(True)
     stage.Save()
 
 

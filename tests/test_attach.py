@@ -138,12 +138,11 @@ def test_an_instanced_character_in_a_shot(rig, tmp_path):
     stage = Usd.Stage.Open(str(tmp_path / "anim.usda"))
     assert stage.GetPrimAtPath("/Shot/A").IsInstance()  # still instanced: the animation is bound on it
     v_m, _ = fx.mandible()
-    # The shot's translate replaces the asset root's: A's skeleton sits at the shot offset plus its own.
-    offset_a = truth["skeleton_offset"] + (50.0, 0.0, 0.0)
+    offset_a = truth["offset"] + (50.0, 0.0, 0.0)
     for frame, expected in enumerate(_expected_world(rig, sliders, v_m, 10.0, "Z", offset_a), 1):
         got = fa.skinned_world_points(stage, "/Shot/A/Rig", "/Shot/A/Rig/LowerTeeth", frame)
         assert _error_mm(got, expected, 10.0) < TOLERANCE_MM
-    rest_b = fa.world_from_skull(v_m, 10.0, "Z", truth["skeleton_offset"] + (-50.0, 0.0, 0.0))
+    rest_b = fa.world_from_skull(v_m, 10.0, "Z", truth["offset"] + (-50.0, 0.0, 0.0))
     assert _error_mm(fa.skinned_world_points(stage, "/Shot/B/Rig", "/Shot/B/Rig/LowerTeeth", 2), rest_b,
                      10.0) < TOLERANCE_MM
 
@@ -223,3 +222,29 @@ def test_openusd_skinning_is_read_in_the_assets_units(tmp_path):
     rest = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Model/Arm")).GetPointsAttr().Get(), dtype=np.float64)
     # skinnedArm's rest pose is its bind pose: the skinned rest equals the points, in cm, +Y up -> mm.
     assert np.allclose(meshes.mandible.vertices, rest * 10.0, atol=1e-4)
+
+
+def test_a_usdjaw_character_instanced_in_a_shot_bakes_per_instance(rig, tmp_path):
+    """Rigs and meshes under instances are found; each instance plays its own animation."""
+    import shutil as sh
+
+    sh.copy(rig, tmp_path / "character.usda")
+    shot = tmp_path / "shot.usda"
+    fa.write_instanced_shot(shot, tmp_path / "character.usda", {"A": (0.0, 0.0, 0.0), "B": (300.0, 0.0, 0.0)})
+    with pytest.raises(InputError, match=r"several JawRig prims \(/Shot/A/Rig, /Shot/B/Rig\); name one with --prim"):
+        bake_file(shot, tmp_path / "anim.usda", curves=_sliders(tmp_path)[0], kind="sliders")
+    curves, sliders = _sliders(tmp_path, count=3)
+    with pytest.warns(UserWarning, match="inside an instance, so the curves are not kept"):
+        bake_file(shot, tmp_path / "anim.usda", curves=curves, kind="sliders", prim="/Shot/A/Rig")
+    stage = Usd.Stage.Open(str(tmp_path / "anim.usda"))
+    assert stage.GetPrimAtPath("/Shot/A").IsInstance() and stage.GetPrimAtPath("/Shot/A_JawAnimation")
+    v_m, _ = fx.mandible()
+    reference = load_rig(rig)
+    for frame, s in enumerate(sliders, start=1):
+        want = transform_points(reference.pose_from_sliders(s).reshape(4, 4), v_m)
+        got = fa.skinned_world_points(stage, "/Shot/A", "/Shot/A/Mandible", frame)
+        assert np.linalg.norm(got - want, axis=1).max() < 1e-3
+        rest_b = fa.skinned_world_points(stage, "/Shot/B", "/Shot/B/Mandible", frame)
+        assert np.linalg.norm(rest_b - (v_m + (300.0, 0.0, 0.0)), axis=1).max() < 1e-3
+    proc = run_cli("validate", str(tmp_path / "anim.usda"))
+    assert proc.returncode == 0, proc.stdout

@@ -21,6 +21,7 @@ compares it with the bare Sdf calls).
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,7 @@ from usdjaw.author.rig_prim import FRAME, JOINT, find_jaw_rigs, read_rig_skeleto
 from usdjaw.author.placement import joint_rest_offset_mm
 from usdjaw.author.skel_asset import instance_root
 from usdjaw.author.stage import create_layer, millimetres_per_unit, open_stage, write_layer
-from usdjaw.errors import InputError
+from usdjaw.errors import InputError, UsdjawWarning
 from usdjaw.io.atomic import check_outputs
 from usdjaw.solve.transforms import RIGID_TOLERANCE, check_transforms, rigidity_error
 
@@ -128,6 +129,7 @@ def write_animation(
     force: bool = False,
     fps: float | None = None,
     comment: str | None = None,
+    rig_prim: str | None = None,
 ) -> Path:
     """Bake jaw poses into an animation layer over a character asset.
 
@@ -152,6 +154,8 @@ def write_animation(
         ``timeCodesPerSecond``; by default the asset's.
     comment : str, optional
         Layer comment; a description by default.
+    rig_prim : str, optional
+        The JawRig's path when the asset holds several (e.g. a shot with instanced characters).
 
     Returns
     -------
@@ -185,8 +189,12 @@ def write_animation(
     asset = open_stage(asset_file)
     mm = millimetres_per_unit(asset)
     rigs = find_jaw_rigs(asset)
+    if rig_prim is not None:
+        rigs = [r for r in rigs if str(r.GetPath()) == str(rig_prim)]
+        if not rigs:
+            raise InputError(f"{asset_file}: no JawRig prim at {rig_prim}")
     if len(rigs) != 1:
-        raise InputError(f"{asset_file}: needs exactly one JawRig prim to bake, found {len(rigs)}")
+        raise InputError(f"{asset_file}: needs exactly one JawRig prim to bake, found {len(rigs)}; name one")
     rig = rigs[0]
     skeleton = read_rig_skeleton(rig)
     joints = list(skeleton.GetJointsAttr().Get() or [])
@@ -242,6 +250,11 @@ def write_animation(
         skel_spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["SkelBindingAPI"]))
         source = Sdf.RelationshipSpec(skel_spec, UsdSkel.Tokens.skelAnimationSource, custom=False)
         source.targetPathList.explicitItems = [anim_path]
-        if controls is not None:
+        if controls is not None and not rig.IsInstanceProxy():
             write_control_curves(layer, rig.GetPath(), controls)
+    if controls is not None and rig.IsInstanceProxy():
+        # Opinions inside an instance are ignored: say so rather than write curves nobody sees.
+        warnings.warn(f"{asset_file}: the rig {rig.GetPath()} is inside an instance, so the curves are not kept on "
+                      "its controls (the poses are baked); make the instance non-instanceable to keep them",
+                      UsdjawWarning, stacklevel=2)
     return write_layer(layer, out, force=force)

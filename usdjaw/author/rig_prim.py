@@ -147,9 +147,9 @@ def is_jaw_rig(prim: Usd.Prim) -> bool:
 
 
 def find_jaw_rigs(stage: Usd.Stage) -> list[Usd.Prim]:
-    """All JawRig prims of ``stage``, in traversal order."""
+    """All JawRig prims of ``stage``, in traversal order, those inside instances included."""
     require_schema()
-    return [prim for prim in stage.Traverse() if prim.IsA(JAW_RIG_TYPE)]
+    return [prim for prim in stage.Traverse(Usd.TraverseInstanceProxies()) if prim.IsA(JAW_RIG_TYPE)]
 
 
 def _require_rig(prim: Usd.Prim) -> None:

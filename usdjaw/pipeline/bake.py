@@ -76,5 +76,6 @@ def bake_file(rig_path: Path, output: Path, *, curves: Path | None = None, kind:
         times, values = read_curves(curves, kind, contiguous=True)
         controls = ControlCurves(times, values, kind)
     ev = evaluate_curves(rig, kind, values)
-    write_animation(output, rig_path, times, ev.poses, rig.frame, controls=controls, force=force)
+    write_animation(output, rig_path, times, ev.poses, rig.frame, controls=controls, force=force,
+                    rig_prim=str(rig_prim.GetPath()))
     return BakeRun(Path(output), kind, len(times), ev)
