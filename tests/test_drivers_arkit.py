@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import run_cli
-from pxr import Usd, UsdSkel
+from drivers_helpers import baked_poses
+from pxr import Usd
 
 import usd_fixtures as fx
-from usdjaw.author.convert import numpy_matrix_array
 from usdjaw.author.rig_files import load_rig
 from usdjaw.errors import CurveError, InputError
 from usdjaw.io.arkit import LIVE_LINK_FACE_COLUMNS, read_arkit_take, timecode_from_frame, write_arkit_take
 from usdjaw.pipeline.drivers import bake_arkit_file, neutral_sliders
 from usdjaw.solve.arkit_map import ChannelMap, calibrate, isotonic, sliders_from_fractions
-from usdjaw.solve.transforms import invert_rigid, transform_points
+from usdjaw.solve.transforms import transform_points
 
 FPS = 60.0
 #: Absolute frame of the takes' first timecode: 10:04:59:50 at 60 fps, so the timecodes cross a minute.
@@ -76,17 +76,6 @@ def files(tmp_path_factory):
     return asset, out / "rom.csv", out / "take.csv", perf
 
 
-def _baked_poses(anim) -> tuple[np.ndarray, np.ndarray]:
-    """Jaw poses J_t as UsdSkel evaluates the baked layer: skeleton-space jaw transform times the rest inverse."""
-    stage = Usd.Stage.Open(str(anim))
-    skeleton = next(UsdSkel.Skeleton(p) for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
-    query = UsdSkel.Cache().GetSkelQuery(skeleton)
-    rest = numpy_matrix_array(query.ComputeJointSkelTransforms(Usd.TimeCode.Default(), True))[1]
-    times = np.array(query.GetAnimQuery().GetJointTransformTimeSamples())
-    poses = np.stack([numpy_matrix_array(query.ComputeJointSkelTransforms(Usd.TimeCode(t)))[1] for t in times])
-    return times, poses @ invert_rigid(rest)
-
-
 def test_the_documented_layout_round_trips(tmp_path):
     frames = START + np.arange(5)
     path = write_arkit_take(tmp_path / "t.csv", frames, FPS, {"JawOpen": np.linspace(0, 1, 5)})
@@ -108,7 +97,7 @@ def test_calibrated_bake_reproduces_the_known_poses(files, tmp_path):
     truth_sliders = sliders_from_fractions(perf, neutral_sliders(rig))
     truth = rig.pose_from_sliders(truth_sliders)
     run = bake_arkit_file(asset, take, tmp_path / "anim.usda", calibration_path=rom)
-    times, baked = _baked_poses(tmp_path / "anim.usda")
+    times, baked = baked_poses(tmp_path / "anim.usda")
     assert np.array_equal(times, np.arange(len(perf)))
     v, _ = fx.mandible()
     err = np.linalg.norm(transform_points(baked, v) - transform_points(truth, v), axis=-1)
@@ -165,7 +154,7 @@ def test_dropped_and_duplicated_frames_are_reported(files, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "1 duplicated frame(s) dropped (lines 12)" in proc.stdout
     assert "3 frame(s) dropped by the capture after frame" in proc.stdout
-    times, _ = _baked_poses(tmp_path / "g.usda")
+    times, _ = baked_poses(tmp_path / "g.usda")
     assert len(times) == 97 and times[40] == 43
 
 

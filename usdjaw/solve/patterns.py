@@ -52,8 +52,10 @@ OPENING_SHARE = 0.42
 CLOSING_SHARE = 0.30
 
 #: Largest lateral offset of a chewing cycle as a share of the way from the midline to the far side, per unit
-#: of amplitude: about 4 mm of lateral swing for 15 mm of opening on a human rig.
-LATERAL_PER_AMPLITUDE = 0.5
+#: of amplitude (capped at the far side). On the fitted human_a rig, amplitude 0.35 (15 mm of opening) then
+#: swings the chin 3 to 4 mm toward the working side, the lateral excursion reported for adult chewing;
+#: 0.5 per unit gave only 0.6 to 1.1 mm, because sx moves the chin less the wider the jaw is open.
+LATERAL_PER_AMPLITUDE = 1.5
 
 #: Viseme -> (opening, protrusion, dominance): shares of the way from neutral to the widest opening and to the
 #: full protrusion, and how strongly the viseme holds its target against its neighbours. Closures (PP, FF)
