@@ -40,6 +40,9 @@ SLOW_TESTS = {
     "tests/test_rig_speed_paths.py::test_the_grid_is_built_only_after_many_queries": "4.4 s",
     "tests/test_validate.py::test_validate_command": "4 s",
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
+    "tests/test_drivers_patterns.py": "45 s: a fitted rig, a retargeted creature and a dozen bakes",
+    "tests/test_drivers_convert.py": "30 s: a fitted rig and the 3-DOF fit of its corpus",
+    "tests/test_drivers_arkit.py::test_dropped_and_duplicated_frames_are_reported": "3 s, two subprocesses",
 }
 
 

@@ -54,3 +54,32 @@ def test_retarget_creature(tmp_path):
     poses = re.findall(r"^\s+(\w+)\s+chin ([0-9.]+) mm, pose ([0-9.]+) mm", stdout, flags=re.M)
     assert len(poses) == 5 and max(float(c) for _, c, _ in poses) < 0.1, stdout
     assert (tmp_path / "creature_anim.usda").exists() and "baked" in stdout
+
+
+def test_drive_arkit(rig_asset, tmp_path):
+    import re
+
+    stdout = run("drive_arkit.py", "--rig", str(rig_asset), "--out", str(tmp_path))
+    error = re.search(r"chin off the known poses by at most ([0-9.]+) mm", stdout)
+    assert error and float(error[1]) < 0.1, stdout
+    assert "open 30-209" in stdout and (tmp_path / "arkit_anim.usda").exists()
+
+
+def test_chew_pattern(rig_asset, tmp_path):
+    import re
+
+    stdout = run("chew_pattern.py", "--rig", str(rig_asset), "--out", str(tmp_path), "--side", "right", "--rate", "1.4")
+    measured = re.search(r"about ([0-9.]+) Hz, chin ([0-9.]+) mm to the subject's (\w+)", stdout)
+    assert measured and abs(float(measured[1]) - 1.4) < 0.03 and measured[3] == "right", stdout
+    assert (tmp_path / "chew_anim.usda").exists()
+
+
+def test_convert_legacy(rig_asset, tmp_path):
+    import json
+    import re
+
+    stdout = run("convert_legacy.py", "--rig", str(rig_asset), "--out", str(tmp_path))
+    outside = re.search(r"impossible frames \(chin outside the envelope\): (\d+)", stdout)
+    assert outside and int(outside[1]) > 0, stdout
+    report = json.loads((tmp_path / "convert_report.json").read_text())
+    assert report["outside_envelope"]["count"] == int(outside[1]) and report["frames"] == 96
