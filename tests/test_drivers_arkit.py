@@ -167,6 +167,9 @@ def test_dropped_and_duplicated_frames_are_reported(files, tmp_path):
     (lambda lines: ["frame,jawOpen,jawForward,jawLeft,jawRight"] + [f"{i},0.1,0,0,0" for i in range(5)],
      r"line 1: header starts .*not a Live Link Face CSV"),
     (lambda lines: lines[:3] + [lines[3].rsplit(",", 5)[0]] + lines[4:], r"line 4: 58 fields for 63 columns"),
+    (lambda lines: lines[:2] + [lines[2].replace(lines[2].split(",")[19], "1_0", 1)] + lines[3:],
+     r"line 3, column JawOpen: '1_0' is not a number"),
+    (lambda lines: lines[:1], r"no frames after the header"),
 ])
 def test_bad_takes_fail_naming_the_row(files, tmp_path, edit, message):
     _, _, take, _ = files

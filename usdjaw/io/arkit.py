@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from usdjaw.errors import CurveError
+from usdjaw.io.curves import _NUMBER
 
 __all__ = [
     "ARKIT_BLENDSHAPES",
@@ -202,10 +203,10 @@ def read_arkit_take(path: os.PathLike | str, fps: float | None = None) -> ArkitT
         except ValueError as exc:
             raise CurveError(f"{path}: line {line}: {exc}; fix or drop the row") from None
         for j, cell in enumerate(row[1:], start=1):
-            try:
-                value = float(cell)
-            except ValueError:
-                raise CurveError(f"{path}: line {line}, column {header[j]}: {cell!r} is not a number") from None
+            # The curves reader's rule: plain decimals only (float() would also read "1_0" as 10).
+            if not _NUMBER.match(cell.strip()):
+                raise CurveError(f"{path}: line {line}, column {header[j]}: {cell!r} is not a number")
+            value = float(cell)
             if not np.isfinite(value):
                 raise CurveError(f"{path}: line {line}, column {header[j]}: {cell.strip()!r} is not a finite "
                                  "number (tracking lost?); drop the row or fill it")

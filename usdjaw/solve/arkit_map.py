@@ -158,7 +158,7 @@ def detect_segments(rom: ArrayLike) -> dict[str, tuple[int, int]]:
         peak = int(np.argmax(curve))
         # Back from the peak: through anything above the rest band, then, inside it, for as long as the
         # coefficient keeps falling. A response flat near rest (JawLeft ~ f^1.5 in the tests) stays in the band
-        # for the first 5% of the sweep, so stopping at the band's edge would start the ramp 12 frames late.
+        # for the first 7% of the sweep, so stopping at the band's edge started the ramp 17 frames late (0.9 mm).
         band = low + _REST_LEVEL * (high - low)
         start = peak
         while start > 0 and (curve[start - 1] > band or curve[start - 1] < curve[start]):
