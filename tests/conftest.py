@@ -42,7 +42,7 @@ SLOW_TESTS = {
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
     "tests/test_drivers_patterns.py": "45 s: a fitted rig, a retargeted creature and a dozen bakes",
     "tests/test_drivers_convert.py": "30 s: a fitted rig and the 3-DOF fit of its corpus",
-    "tests/test_drivers_arkit.py::test_dropped_and_duplicated_frames_are_reported": "3 s, two subprocesses",
+    "tests/test_drivers_arkit.py::test_cli_bad_take_is_one_line_and_writes_nothing": "6 s, a subprocess",
 }
 
 

@@ -10,6 +10,7 @@ from pxr import Usd
 
 import usd_fixtures as fx
 from usdjaw.author.rig_files import load_rig
+from usdjaw.cli import bake as bake_cmd
 from usdjaw.errors import CurveError, InputError
 from usdjaw.io.arkit import LIVE_LINK_FACE_COLUMNS, read_arkit_take, timecode_from_frame, write_arkit_take
 from usdjaw.pipeline.drivers import bake_arkit_file, neutral_sliders
@@ -139,7 +140,7 @@ def test_monotone_map_pieces():
                                                                                           "left", "right")})
 
 
-def test_dropped_and_duplicated_frames_are_reported(files, tmp_path):
+def test_dropped_and_duplicated_frames_are_reported(files, tmp_path, capsys):
     asset, rom, _, perf = files
     frames = START + np.arange(100, dtype=float)
     frames = np.delete(frames, [40, 41, 42])  # the phone dropped three frames
@@ -150,10 +151,12 @@ def test_dropped_and_duplicated_frames_are_reported(files, tmp_path):
     path.write_text("\n".join(lines) + "\n")
     take = read_arkit_take(path)
     assert take.duplicates == [12] and take.dropped == [(START + 39, 3)]
-    proc = run_cli("bake", str(asset), "--arkit", str(path), "--calibration", str(rom), "-o", str(tmp_path / "g.usda"))
-    assert proc.returncode == 0, proc.stderr
-    assert "1 duplicated frame(s) dropped (lines 12)" in proc.stdout
-    assert "3 frame(s) dropped by the capture after frame" in proc.stdout
+    assert bake_cmd.main([str(asset), "--arkit", str(path), "--calibration", str(rom), "-o", str(tmp_path / "g.usda")]) == 0
+    stdout = capsys.readouterr().out
+    assert "1 duplicated frame(s) dropped (lines 12)" in stdout
+    assert f"3 frame(s) dropped by the capture after frame {START + 39}" in stdout
+    assert bake_cmd.main([str(asset), "--sliders", str(path), "--fps", "60", "-o", str(tmp_path / "h.usda")]) == 1
+    assert "--fps apply to --arkit only" in capsys.readouterr().err
     times, _ = baked_poses(tmp_path / "g.usda")
     assert len(times) == 97 and times[40] == 43
 

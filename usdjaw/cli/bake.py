@@ -76,6 +76,8 @@ def _run_driver(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.arkit and (args.calibration or args.rom_range or args.fps):
+        raise InputError("--calibration, --rom-range and --fps apply to --arkit only; add --arkit TAKE.csv or drop them")
     if args.arkit or args.controls:
         return _run_driver(args)
     kind, curves = ("sliders", args.sliders) if args.sliders else ("chin", args.chin)
