@@ -42,7 +42,11 @@ def measure_chewing(chin: np.ndarray, rig) -> dict:
     opening = neutral[1] - chin[:, 1]  # mm below the contact position
     lateral = chin[:, 0] - neutral[0]
     speed = np.diff(opening)
+    toward = np.sign(lateral[opening > 1.0].mean()) * lateral[1:]
+    wide = opening[1:] > 3.0
     return {
+        # The frontal loop: farther toward the working side on the way up (closing) than on the way down.
+        "loop_mm": float(toward[wide & (speed < 0)].mean() - toward[wide & (speed > 0)].mean()),
         "rate_hz": dominant_frequency(opening, FPS),
         "lateral_mm": float(lateral[opening > 1.0].mean()),
         "opening_frames": int((speed > 0.05).sum()),
@@ -64,6 +68,7 @@ def test_chewing_has_the_rate_side_and_stroke_shape_asked_for(rig_asset, tmp_pat
     assert m["rate_hz"] == pytest.approx(RATE, rel=0.02)
     assert sign * m["lateral_mm"] > 1.0  # toward the working side: the subject's left is +X
     assert m["closing_frames"] < 0.85 * m["opening_frames"]  # closing is the faster stroke
+    assert m["loop_mm"] > 0.5
     assert 8.0 < m["max_opening_mm"] < 35.0
     # Inside the envelope: every baked chin point within the rig's own reproduction error of it.
     assert rig.envelope.contains(chin, tol_mm=0.05).all()
@@ -114,6 +119,12 @@ def test_speech_co_articulates_and_rounds(rig_asset, tmp_path):
     bake_file(layer, anim)
     _, chin = chin_path(anim, rig)
     assert rig.envelope.contains(chin, tol_mm=0.05).all()
+    # The same track as ARPAbet phonemes from a forced aligner gives the same keys.
+    phonemes = tmp_path / "phonemes.csv"
+    phonemes.write_text("time,viseme\n0.0,SIL\n0.3,P\n0.38,AA1\n0.46,B\n0.54,AA0\n0.9,AA1\n1.3,OW1\n1.7,sil\n")
+    again = pattern_file(rig_asset, tmp_path / "phonemes.usda", "speech", visemes=phonemes, fps=FPS)
+    for name in ("jaw:sx", "jaw:sy", "jaw:sz"):
+        assert np.array_equal(again.keys.keys[name][1], run.keys.keys[name][1])
     bad = tmp_path / "bad.csv"
     bad.write_text("time,viseme\n0.0,sil\n0.2,XX\n")
     with pytest.raises(CurveError, match=r"line 3: unknown viseme 'XX'"):

@@ -173,7 +173,10 @@ def read_arkit_take(path: os.PathLike | str, fps: float | None = None) -> ArkitT
         raise CurveError(f"{path}: face-capture CSV not found") from None
     except (IsADirectoryError, UnicodeDecodeError) as exc:
         raise CurveError(f"{path}: not a text CSV ({type(exc).__name__}); give a Live Link Face CSV export") from None
-    rows = list(csv.reader(text.splitlines()))
+    try:
+        rows = list(csv.reader(text.splitlines()))
+    except csv.Error as exc:  # a NUL byte, or a field beyond csv's size limit (an unclosed quote)
+        raise CurveError(f"{path}: not a readable CSV file ({exc}); give a Live Link Face CSV export") from None
     if not rows or not rows[0]:
         raise CurveError(f"{path}: empty file; give a Live Link Face CSV export")
     header = [name.strip() for name in rows[0]]

@@ -2,7 +2,7 @@
 
 Lip-sync tools export such tracks (Oculus/Meta viseme names: ``sil``, ``PP``,
 ``FF``, ``TH``, ``DD``, ``kk``, ``CH``, ``SS``, ``nn``, ``RR``, ``aa``, ``E``,
-``I``, ``O``, ``U``). ``usdjaw pattern speech`` turns one into jaw keys
+``I``, ``O``, ``U``) or ARPAbet phonemes (``AH0``, ``M``). ``usdjaw pattern speech`` turns one into jaw keys
 (``usdjaw.solve.patterns.speech_keys``).
 """
 
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,14 +20,17 @@ from usdjaw.errors import CurveError
 __all__ = ["read_visemes"]
 
 
-def read_visemes(path: os.PathLike | str, known: tuple[str, ...] | None = None) -> tuple[np.ndarray, list[str]]:
+def read_visemes(path: os.PathLike | str, known: Callable[[str], object] | None = None,
+                 hint: str = "") -> tuple[np.ndarray, list[str]]:
     """Read a viseme track.
 
     Parameters
     ----------
     path : path-like
-    known : tuple of str, optional
-        Accepted names; others are refused naming the line.
+    known : callable, optional
+        Tells whether a name is accepted (falsy: refused, naming the line).
+    hint : str
+        What the names may be, for that message.
 
     Returns
     -------
@@ -59,8 +63,8 @@ def read_visemes(path: os.PathLike | str, known: tuple[str, ...] | None = None) 
         if not np.isfinite(t) or (times and t <= times[-1]):
             raise CurveError(f"{path}: line {line}: time {row[0]!r} must be finite and after the previous line's")
         name = row[1].strip()
-        if known is not None and name not in known:
-            raise CurveError(f"{path}: line {line}: unknown viseme {name!r}; use one of {', '.join(known)}")
+        if known is not None and not known(name):
+            raise CurveError(f"{path}: line {line}: unknown viseme {name!r}; use {hint or 'a known viseme'}")
         times.append(t)
         names.append(name)
     if len(times) < 2:

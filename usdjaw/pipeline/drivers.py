@@ -179,7 +179,7 @@ def pattern_file(rig_path: Path, output: Path, pattern: str, *, prim: str | None
     from usdjaw.author.patterns import write_control_layer
     from usdjaw.author.rig_files import open_rig
     from usdjaw.io.visemes import read_visemes
-    from usdjaw.solve.patterns import VISEMES, chew_keys, speech_keys
+    from usdjaw.solve.patterns import VISEMES, chew_keys, speech_keys, viseme_of
 
     visemes_path = options.get("visemes")
     check_outputs([output], force, inputs=[rig_path, visemes_path], suffixes=USD_SUFFIXES)
@@ -192,7 +192,8 @@ def pattern_file(rig_path: Path, output: Path, pattern: str, *, prim: str | None
         elif pattern == "speech":
             if visemes_path is None:
                 raise InputError("pattern speech needs --visemes VISEMES.csv")
-            times_s, names = read_visemes(visemes_path, tuple(VISEMES))
+            times_s, names = read_visemes(visemes_path, viseme_of,
+                                          f"one of {', '.join(VISEMES)} or an ARPAbet phoneme (AH0, M, ...)")
             keys = speech_keys(s0, times_s, names, fps=rate, strength=options.get("strength") or 1.0)
         else:
             raise InputError(f"unknown pattern {pattern!r}; use chew or speech")

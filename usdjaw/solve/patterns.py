@@ -39,10 +39,12 @@ __all__ = [
     "CLOSING_SHARE",
     "OPENING_SHARE",
     "VISEMES",
+    "PHONEME_VISEMES",
     "PatternKeys",
     "chew_keys",
     "evaluate_keys",
     "speech_keys",
+    "viseme_of",
 ]
 
 CHEW_SIDES = ("left", "right", "alternate")
@@ -77,6 +79,26 @@ VISEMES = {
     "O": (0.30, 0.35, 1.0),
     "U": (0.12, 0.45, 1.0),
 }
+
+#: ARPAbet phonemes (stress digits dropped) -> the viseme that shows them, so a phoneme track from a
+#: forced aligner can be given as it is.
+PHONEME_VISEMES = {
+    **dict.fromkeys(("P", "B", "M"), "PP"), **dict.fromkeys(("F", "V"), "FF"), **dict.fromkeys(("TH", "DH"), "TH"),
+    **dict.fromkeys(("T", "D"), "DD"), **dict.fromkeys(("K", "G", "NG", "HH"), "kk"),
+    **dict.fromkeys(("CH", "JH", "SH", "ZH"), "CH"), **dict.fromkeys(("S", "Z"), "SS"),
+    **dict.fromkeys(("N", "L"), "nn"), **dict.fromkeys(("R", "ER"), "RR"),
+    **dict.fromkeys(("AA", "AE", "AH", "AY", "AW"), "aa"), **dict.fromkeys(("EH", "EY"), "E"),
+    **dict.fromkeys(("IH", "IY", "Y"), "I"), **dict.fromkeys(("AO", "OW", "OY"), "O"),
+    **dict.fromkeys(("UH", "UW", "W"), "U"), "SIL": "sil", "SP": "sil",
+}
+
+
+def viseme_of(name: str) -> str | None:
+    """The viseme of a viseme or ARPAbet phoneme name (``AH0`` -> ``aa``); None when it is neither."""
+    if name in VISEMES:
+        return name
+    return PHONEME_VISEMES.get(name.rstrip("012").upper())
+
 
 #: Decay rate of a viseme's dominance (1/s): its influence falls to 1/e 1/12 s (two frames at 24 fps) away.
 DOMINANCE_RATE = 12.0
@@ -221,7 +243,8 @@ def speech_keys(neutral: ArrayLike, times_s: ArrayLike, visemes: list[str], *, f
     times_s : array-like, shape (N,)
         Viseme centres in seconds, strictly increasing.
     visemes : list of str
-        Names of :data:`VISEMES` (case-sensitive as listed; ``sil`` for silence).
+        Names of :data:`VISEMES` (case-sensitive as listed; ``sil`` for silence) or ARPAbet phonemes
+        (:data:`PHONEME_VISEMES`, with or without a stress digit).
     fps : float
     strength : float
         Scales the opening and protrusion targets (0 to 2; 1 is conversational speech).
@@ -244,11 +267,12 @@ def speech_keys(neutral: ArrayLike, times_s: ArrayLike, visemes: list[str], *, f
         raise ValueError("viseme times must be finite and strictly increasing")
     if not 0 < strength <= 2:
         raise ValueError(f"strength must be in (0, 2], got {strength}")
-    for i, name in enumerate(visemes):
-        if name not in VISEMES:
-            raise ValueError(f"viseme {i} ({name!r}) is not one of {', '.join(VISEMES)}")
-    targets = np.array([VISEMES[n][:2] for n in visemes]) * strength
-    dominance = np.array([VISEMES[n][2] for n in visemes])
+    resolved = [viseme_of(name) for name in visemes]
+    for i, (name, viseme) in enumerate(zip(visemes, resolved)):
+        if viseme is None:
+            raise ValueError(f"viseme {i} ({name!r}) is neither one of {', '.join(VISEMES)} nor an ARPAbet phoneme")
+    targets = np.array([VISEMES[n][:2] for n in resolved]) * strength
+    dominance = np.array([VISEMES[n][2] for n in resolved])
     # D_j(t_i) = alpha_j exp(-rate |t_i - t_j|); each key is the dominance-weighted mean of all targets.
     weights = dominance[None, :] * np.exp(-DOMINANCE_RATE * np.abs(t[:, None] - t[None, :]))
     blended = np.clip((weights @ targets) / weights.sum(axis=1, keepdims=True), 0.0, 1.0)
