@@ -41,6 +41,9 @@ SLOW_TESTS = {
     "tests/test_validate.py::test_validate_command": "4 s",
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
     "tests/test_dcc_poses.py::test_retarget_from_dcc_poses_matches_the_same_poses_as_json": "2 retargets, 25 s",
+    "tests/test_drivers_patterns.py": "45 s: a fitted rig, a retargeted creature and a dozen bakes",
+    "tests/test_drivers_convert.py": "30 s: a fitted rig and the 3-DOF fit of its corpus",
+    "tests/test_drivers_arkit.py::test_cli_bad_take_is_one_line_and_writes_nothing": "6 s, a subprocess",
 }
 
 

@@ -15,12 +15,12 @@ import numpy as np
 
 from usdjaw.errors import CurveError
 
-__all__ = ["CURVE_COLUMNS", "read_curves", "write_curves"]
+__all__ = ["CURVE_COLUMNS", "DECIMAL", "read_curves", "write_curves"]
 
 # Python's float() also reads "1_0" (as 10), " 1", "infinity" and "nan": a CSV
 # cell must be a plain decimal (non-finite values are named separately below).
 # ASCII digits only: \d would also take "\u0661" or a full-width "\uff11", which float() reads.
-_NUMBER = re.compile(r"^[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?$|^[+-]?(nan|inf|infinity)$", re.I)
+DECIMAL = re.compile(r"^[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?$|^[+-]?(nan|inf|infinity)$", re.I)
 
 #: No chin point lies farther from the skull origin than this (10 m).
 MAX_CHIN_MM = 1e4
@@ -74,7 +74,7 @@ def read_curves(path: os.PathLike | str, kind: str, contiguous: bool = False) ->
             continue
         if len(row) != len(header):
             raise CurveError(f"{path}: line {line} has {len(row)} fields, expected {len(header)}")
-        bad = [c for c in row if not _NUMBER.match(c.strip())]
+        bad = [c for c in row if not DECIMAL.match(c.strip())]
         if bad:
             raise CurveError(f"{path}: line {line} has a non-numeric value {bad[0]!r} "
                              f"(in {','.join(row)!r}); write decimals like 0.25 or 1e-3")
