@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import cached_rig, cached_subject, run_cli
 from drivers_helpers import baked_poses, fitted_asset
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from usdjaw.author.bake import define_skel_animation
 from usdjaw.author.convert import gf_matrix, gf_matrix_array
