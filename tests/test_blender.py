@@ -123,6 +123,8 @@ def test_a_blender_made_character_is_driven_by_reference(tmp_path):
 
     stage = Usd.Stage.Open(str(tmp_path / "anim.usda"))
     assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    animations = [p for p in stage.Traverse() if p.GetTypeName() == "SkelAnimation"]
+    assert len(animations) == 1 and list(animations[0].GetAttribute("joints").Get()) == [attached.joint]
     meshes = {p.GetName(): p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)}
     asset_layer = Sdf.Layer.FindOrOpen(str(tmp_path / "attach.usda"))
     assert not fa.layer_copies_points(asset_layer, [str(p.GetPath()) for p in meshes.values()])

@@ -31,7 +31,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 from usdjaw.author.controls import ControlCurves, write_control_curves
 from usdjaw.author.convert import joint_components, numpy_matrix, numpy_matrix_array
 from usdjaw.author.rig_prim import FRAME, JOINT, find_jaw_rigs, read_rig_skeleton
-from usdjaw.author.placement import joint_rest_offset_mm
+from usdjaw.author.placement import is_attached, joint_rest_offset_mm
 from usdjaw.author.skel_asset import instance_root
 from usdjaw.author.stage import create_layer, millimetres_per_unit, open_stage, write_layer
 from usdjaw.errors import InputError, UsdjawWarning
@@ -239,9 +239,11 @@ def write_animation(
     jaw_units = jaw.copy()
     if mm != 1.0:
         jaw_units[:, :3, 3] /= mm
-    names = [parent, joint] if parent else [joint]
+    # usdjaw's characters animate [skull, skull/jaw] (the skull at rest); on someone else's skeleton
+    # (an attached rig) only the jaw joint is animated: UsdSkel keeps every other joint at rest.
+    names = [parent, joint] if parent and not is_attached(rig) else [joint]
     local = np.empty((len(t), len(names), 4, 4))
-    if parent:
+    if len(names) == 2:
         local[:, 0] = rest[joints.index(parent)]
     local[:, -1] = jaw_units @ rest[joints.index(joint)]
     with Sdf.ChangeBlock():

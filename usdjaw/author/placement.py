@@ -21,7 +21,7 @@ from usdjaw.solve.surface_distance import distances_to_surface
 from usdjaw.solve.transforms import transform_points
 
 __all__ = ["PLACEMENT_TOLERANCE_MM", "JOINT_REST_TOLERANCE_MM", "chin_offset_mm", "rig_chin_offset_mm",
-           "expected_joint_rest", "record_joint_rest", "joint_rest_offset_mm"]
+           "is_attached", "expected_joint_rest", "record_joint_rest", "joint_rest_offset_mm"]
 
 #: How far the chin (reference) point may lie from the mandible's surface (mm). usdjaw's synthetic
 #: chin landmarks sit 0.3 mm off their meshes; a rig for another jaw or placement is centimetres off.
@@ -38,6 +38,11 @@ _JOINT_REST_KEY = "usdjaw:jointRest"
 def record_joint_rest(rig: Usd.Prim, rest: np.ndarray) -> None:
     """Remember the jaw joint's rest transform ``(4, 4)`` (stage units) the rig was placed on."""
     rig.SetCustomDataByKey(_JOINT_REST_KEY, Vt.DoubleArray.FromNumpy(np.asarray(rest, dtype=np.float64).reshape(-1)))
+
+
+def is_attached(rig: Usd.Prim) -> bool:
+    """Whether the rig drives someone else's skeleton (``usdjaw attach`` recorded the joint's rest)."""
+    return rig.GetCustomDataByKey(_JOINT_REST_KEY) is not None
 
 
 def expected_joint_rest(rig: Usd.Prim) -> np.ndarray:
