@@ -40,6 +40,7 @@ SLOW_TESTS = {
     "tests/test_rig_speed_paths.py::test_the_grid_is_built_only_after_many_queries": "4.4 s",
     "tests/test_validate.py::test_validate_command": "4 s",
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
+    "tests/test_capture_register.py": "25 s: a rendered face-scan session, its registration, a tracked take",
 }
 
 

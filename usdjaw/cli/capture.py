@@ -1,4 +1,4 @@
-"""``usdjaw capture render|calibrate|track``: synthetic capture sessions, calibration, marker-cube tracking."""
+"""``usdjaw capture render|calibrate|track|scan|register``: synthetic sessions, calibration, tracking, face-scan registration."""
 
 from __future__ import annotations
 
@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-photometric", action="store_true", help="tag corners only (no Eq. 4 refinement)")
     t.add_argument("--force", action="store_true", help="overwrite existing outputs")
     t.add_argument("--quiet", action="store_true")
+
+    from usdjaw.cli import capture_register
+
+    capture_register.add_parsers(sub, sorted(PRESETS), DEFAULT_SUBJECT)
     return parser
 
 
@@ -159,6 +163,8 @@ def _track(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     def run(args: argparse.Namespace) -> int:
-        return {"render": _render, "calibrate": _calibrate, "track": _track}[args.command](args)
+        from usdjaw.cli.capture_register import HANDLERS
+
+        return {"render": _render, "calibrate": _calibrate, "track": _track, **HANDLERS}[args.command](args)
 
     return run_command(build_parser, run, argv)

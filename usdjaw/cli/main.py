@@ -17,7 +17,7 @@ COMMANDS = {
     "fit": ("usdjaw.cli.fit", "fit a jaw rig to a corpus of poses (-o RIG.usda for the empirical rig)"),
     "pose": ("usdjaw.cli.pose", "query a rig's poses for a slider or chin track (CSV)"),
     "bake": ("usdjaw.cli.bake", "bake a slider/chin track or the rig's control curves into a SkelAnimation layer"),
-    "capture": ("usdjaw.cli.capture", "camera capture: render a synthetic session, calibrate cameras, track marker cubes"),
+    "capture": ("usdjaw.cli.capture", "camera capture: render a synthetic session, calibrate cameras, track marker cubes, register cubes from a face scan"),
     "retarget": ("usdjaw.cli.retarget", "adapt a rig to a new character from a few extremal poses (new character layer)"),
     "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
     "validate": ("usdjaw.cli.validate", "check a USD file: UsdValidation plus the JawRig rules; exit 1 on errors"),
