@@ -41,6 +41,7 @@ SLOW_TESTS = {
     "tests/test_validate.py::test_validate_command": "4 s",
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
     "tests/test_capture_register.py": "25 s: a rendered face-scan session, its registration, a tracked take",
+    "tests/test_capture_calibrate_peer.py": "30 s: 20 ChArUco views calibrated by usdjaw and by OpenCV",
 }
 
 

@@ -39,7 +39,8 @@ from usdjaw.progress import Progress, as_progress
 from usdjaw.solve.ceres import run_solver
 from usdjaw.solve.procrustes import kabsch
 
-__all__ = ["Calibration", "detect_board", "calibrate", "compare_cameras"]
+__all__ = ["BoardViews", "Calibration", "detect_board", "detect_views", "calibrate", "calibrate_views",
+           "compare_cameras"]
 
 #: Fewest ChArUco corners for a view to count (a homography plus redundancy).
 MIN_CORNERS = 8
@@ -117,6 +118,39 @@ class _BoardCost(pyceres.CostFunction):
         if jacobians[1] is not None:
             jacobians[1][:] = J[:, :, 15:].reshape(-1)
         return True
+
+
+@dataclass
+class BoardViews:
+    """ChArUco corners found in a folder of board views: what :func:`calibrate_views` calibrates from.
+
+    Attributes
+    ----------
+    detections : dict of camera name -> dict of view -> (ids (M,), corners (M, 2) px)
+        Views with at least :data:`MIN_CORNERS` corners; every camera of the folder has an entry.
+    sizes : dict of camera name -> (width, height)
+    problems : list of str
+        Images that could not be used, and why.
+    source : str
+        The folder, for messages.
+    """
+
+    detections: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]]
+    sizes: dict[str, tuple[int, int]]
+    problems: list[str]
+    source: str
+
+    def first(self, views: int) -> "BoardViews":
+        """The same detections restricted to the ``views`` lowest view numbers (a smaller session)."""
+        keep = set(sorted({v for d in self.detections.values() for v in d})[:views])
+        cut = {c: {v: d for v, d in det.items() if v in keep} for c, det in self.detections.items()}
+        return BoardViews(cut, dict(self.sizes), list(self.problems), self.source)
+
+
+def detect_views(images: os.PathLike | str, spec: BoardSpec, progress: Progress | None = None) -> BoardViews:
+    """Board corners of every image of ``DIR/<camera>/<view:06d>.png`` (task ``detect boards``)."""
+    detections, sizes, problems = _detect_all(images, spec, progress)
+    return BoardViews(detections, sizes, problems, str(images))
 
 
 def _detect_all(images: os.PathLike | str, spec: BoardSpec, progress: Progress | None):
@@ -212,7 +246,25 @@ def calibrate(
     KeyboardInterrupt
         After a Ctrl-C or a cancel, once the solver has stopped.
     """
-    detections, sizes, problems = _detect_all(images, spec, progress)
+    return calibrate_views(detect_views(images, spec, progress), spec, huber_px=huber_px,
+                           reject_sigma=reject_sigma, progress=progress)
+
+
+def calibrate_views(
+    views: BoardViews,
+    spec: BoardSpec,
+    *,
+    huber_px: float = 1.0,
+    reject_sigma: float = 5.0,
+    progress: Progress | None = None,
+) -> Calibration:
+    """Calibrate from board corners already found (:func:`detect_views`); options as :func:`calibrate`.
+
+    Returns
+    -------
+    Calibration
+    """
+    detections, sizes, problems, images = views.detections, views.sizes, list(views.problems), views.source
     names = sorted(detections)
     board = spec.board()
     chess = board.getChessboardCorners().astype(np.float64)
