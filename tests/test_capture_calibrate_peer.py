@@ -1,4 +1,4 @@
-"""usdjaw's calibration held against OpenCV 5's multi-view calibration on the same ChArUco views (benchmarks/calibration.py)."""
+"""usdjaw's calibration against OpenCV 5's multi-view calibration on the same ChArUco views (benchmarks/calibration.py)."""
 
 from __future__ import annotations
 

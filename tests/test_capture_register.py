@@ -1,4 +1,4 @@
-"""Face-scan registration (paper §4.2) against the synthetic subject's truth: the skin, the cube offsets, the corpus."""
+"""Face-scan registration (paper §4.2) against the synthetic subject's truth: skin, cube offsets, corpus."""
 
 from __future__ import annotations
 

@@ -81,7 +81,8 @@ class Registration:
             "jaw_matched": round(b.jaw_fit.matched, 4),
             "condyle_gap_mm": [round(float(g), 4) for g in b.condyle_gap_mm],
             "cube_frames": dict(self.views),
-            "landmarks": {n: [round(float(v), 3) for v in p] for n, p in zip(self.landmarks.names, self.landmarks.points)},
+            "landmarks": {n: [round(float(v), 3) for v in p]
+                          for n, p in zip(self.landmarks.names, self.landmarks.points)},
         }
         return doc
 
@@ -126,7 +127,8 @@ def cube_world_poses(images: os.PathLike | str, cameras: list, layout: CubeLayou
     """
     index = scan_images(images)
     frames = sorted({f for views in index.values() for f in views})
-    context = TrackContext(cameras, layout, TrackOptions(), {c: {f: str(p) for f, p in v.items()} for c, v in index.items()})
+    paths = {cam: {f: str(p) for f, p in by_frame.items()} for cam, by_frame in index.items()}
+    context = TrackContext(cameras, layout, TrackOptions(), paths)
     with as_progress(progress).task("track scan images", total=len(frames), unit="frame") as task:
         results = []
         for f in frames:

@@ -122,7 +122,8 @@ def fit_surface(points: np.ndarray, normals: np.ndarray, scan: np.ndarray, tree:
             moved = anchors @ (X @ _pose(x))[:3, :3].T + (X @ _pose(x))[:3, 3]
             return np.r_[r, ((moved - anchors) / anchor_sigma).ravel()]
 
-        step = least_squares(residuals, np.zeros(6), loss="soft_l1", f_scale=_LOSS_SCALE_MM, x_scale=[1e-2] * 3 + [1.0] * 3)
+        step = least_squares(residuals, np.zeros(6), loss="soft_l1", f_scale=_LOSS_SCALE_MM,
+                             x_scale=[1e-2] * 3 + [1.0] * 3)  # radians against millimetres
         if not np.all(np.isfinite(step.x)):
             raise FitError("face fit: the least-squares step is not finite; the scan does not look like a face")
         X = X @ _pose(step.x)
