@@ -15,7 +15,7 @@ from usdjaw.capture.register import register_cubes
 from usdjaw.capture.render import head_motion, render_sequence
 from usdjaw.capture.rig_layout import load_cubes
 from usdjaw.capture.scan_session import render_scan
-from usdjaw.capture.synthetic.skin import SCAN_NOISE_MM, skin_sheets
+from usdjaw.capture.synthetic.skin import SCAN_NOISE_MM, skin_mesh, skin_sheets
 from usdjaw.cli.main import main
 from usdjaw.errors import CaptureError, MeshError, OutputExistsError
 from usdjaw.solve.face_landmarks import find_landmarks
@@ -193,3 +193,29 @@ def test_images_without_the_cubes_are_refused(scan, tmp_path):
     args[1] = images
     with pytest.raises(CaptureError, match="not tracked in any of the 1 frame"):
         register_cubes(*args, tmp_path / "out.json")
+
+
+@pytest.mark.parametrize("name, seed", [("human_b", 0), ("random", 3)])
+def test_other_subjects_register_as_well(name, seed):
+    # The math alone (no render): the skull's pose error, carried into a 240-frame take as the tracker
+    # would carry it (J' = E^-1 J E), stays within the corpus target.
+    from usdjaw.capture.synthetic.subject import make_subject
+    from usdjaw.solve.face_landmarks import skin_patch
+    from usdjaw.solve.register_face import register_bones
+    from usdjaw.solve.vertex_error import weighted_vertex_error
+
+    s = make_subject(name, 60, seed, take_frames=240, noise=False)
+    skin = skin_mesh(s.landmarks, s.skull, s.mandible, np.random.default_rng(seed))
+    truth = head_motion(1, np.random.default_rng([seed, 11]))[0]
+    scan = np.asarray(skin.vertices) @ truth[:3, :3].T + truth[:3, 3]
+    found = find_landmarks(np.asarray(s.skull.vertices), np.asarray(s.mandible.vertices))
+    skins = [skin_patch(np.asarray(m.vertices), np.asarray(m.vertex_normals), found, bone)[:2]
+             for bone, m in (("skull", s.skull), ("jaw", s.mandible))]
+    reg = register_bones(scan, skins[0], skins[1], found)
+    error = invert_rigid(truth) @ reg.skull
+    assert np.degrees(Rotation.from_matrix(error[:3, :3]).magnitude()) < 0.1
+    assert np.linalg.norm(error[:3, 3]) < 0.1
+    assert np.degrees(Rotation.from_matrix(reg.jaw[:3, :3]).magnitude()) < 0.1
+    vertices = np.asarray(s.mandible.vertices)
+    carried = invert_rigid(error) @ s.take.poses @ error
+    assert weighted_vertex_error(carried, s.take.poses, vertices, s.landmarks.vertex_weights(vertices)).max() < 0.05
