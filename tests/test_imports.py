@@ -31,7 +31,8 @@ def _loaded_after(code: str) -> dict:
 
 
 @pytest.mark.parametrize("module", ["usdjaw", "usdjaw.solve", "usdjaw.solve.transforms", "usdjaw.io",
-                                    "usdjaw.capture.synthetic", "usdjaw.progress"])
+                                    "usdjaw.capture.synthetic", "usdjaw.progress", "usdjaw.solve.register_face",
+                                    "usdjaw.capture.synthetic.skin"])
 def test_import_loads_no_usd_opencv_or_terminal_ui(module):
     assert _loaded_after(f"import {module}") == []
 
