@@ -19,7 +19,7 @@ COMMANDS = {
     "bake": ("usdjaw.cli.bake", "bake a slider/chin track or the rig's control curves into a SkelAnimation layer"),
     "convert": ("usdjaw.cli.convert", "re-express a legacy hinge-plus-slide jaw animation with the empirical rig"),
     "pattern": ("usdjaw.cli.pattern", "write chewing or speech control curves (Ts splines) in a layer over the rig"),
-    "capture": ("usdjaw.cli.capture", "camera capture: render a synthetic session, calibrate cameras, track marker cubes"),
+    "capture": ("usdjaw.cli.capture", "camera capture: render a synthetic session, calibrate cameras, track marker cubes, register cubes from a face scan"),
     "retarget": ("usdjaw.cli.retarget", "adapt a rig to a new character from a few extremal poses (new character layer)"),
     "attach": ("usdjaw.cli.attach", "layer a rig over a character made elsewhere, driving its own jaw joint"),
     "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
