@@ -193,7 +193,8 @@ def test_synth_cli_subprocess_matches_in_process(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_empirical_rig_fits_random_humans(seed):
-    s = make_subject("random", 3000, seed)
+    # The plain three-DOF subject: with realism on the bound is the floor's (tests/test_fidelity.py).
+    s = make_subject("random", 3000, seed, realism=False)
     rig = fit_empirical_rig(s.corpus_poses, s.landmarks)
     errors = held_out_errors(s.corpus_poses, s.take.poses, s.landmarks, s.mandible.vertices, rigs=(), empirical=rig)
     stats = error_stats(errors["empirical"])

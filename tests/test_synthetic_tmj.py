@@ -407,7 +407,10 @@ def test_hysteresis_between_opening_and_closing(models):
         np.testing.assert_allclose(m.poses(ends, np.ones(4)), m.poses(ends), atol=1e-12)
 
 
-def test_hysteretic_poses_stay_on_the_feasible_manifold(models):
+def test_travel_hysteresis_stays_on_the_manifold_and_realism_leaves_it(models):
+    """The joint model's own hysteresis (shifted travels) stays on its 3-D manifold; the realism's turn does not."""
+    from usdjaw.capture.synthetic.realism import Realism, apply_turns, off_manifold_turns
+
     for m in models.values():
         c = m.sample_controls(3000, np.random.default_rng(9))
         closing = np.random.default_rng(10).uniform(-1.0, 1.0, len(c))
@@ -418,6 +421,14 @@ def test_hysteretic_poses_stay_on_the_feasible_manifold(models):
         )
         assert np.all(m.is_feasible(reached))
         np.testing.assert_allclose(m.poses(reached), m.poses(c, closing), atol=1e-9)
+        # Off the manifold: the same controls and chin point, but condyles that no control vector gives
+        # with that chin (the chin is one-to-one in the controls, so its pose on the manifold is unique).
+        poses = m.poses(c, closing)
+        turned = apply_turns(m, poses, off_manifold_turns(m, c, closing, poses, Realism(seating_mm=0.0),
+                                                          np.random.default_rng(0)))
+        lm = m.landmarks()
+        np.testing.assert_allclose(posed(turned, lm["chin"]), posed(poses, lm["chin"]), atol=1e-9)
+        assert np.linalg.norm(posed(turned, lm["condyle_left"]) - posed(poses, lm["condyle_left"]), axis=1).max() > 0.2
 
 
 def test_corpus_hysteresis_is_continuous(models, corpora):

@@ -368,7 +368,14 @@ def take_motion(model: TMJModel, frames: int, rng: np.random.Generator) -> Motio
     return plan.realize(frames)
 
 
-def add_measurement_noise(poses: np.ndarray, anatomy: Anatomy, rng: np.random.Generator) -> np.ndarray:
+def add_measurement_noise(
+    poses: np.ndarray,
+    anatomy: Anatomy,
+    rng: np.random.Generator,
+    *,
+    translation_mm: float | None = None,
+    rotation_deg: float | None = None,
+) -> np.ndarray:
     """Perturb poses like a marker capture would: a small rigid error per frame.
 
     Each pose is premultiplied by a rotation about the posed mandible centre
@@ -382,6 +389,8 @@ def add_measurement_noise(poses: np.ndarray, anatomy: Anatomy, rng: np.random.Ge
     poses : array_like, shape (F, 4, 4)
     anatomy : Anatomy
     rng : numpy.random.Generator
+    translation_mm, rotation_deg : float, optional
+        Standard deviations instead of the anatomy's (``realism.Realism.noise_mm``).
 
     Returns
     -------
@@ -395,8 +404,10 @@ def add_measurement_noise(poses: np.ndarray, anatomy: Anatomy, rng: np.random.Ge
         raise InputError("add_measurement_noise: pass an Anatomy and a numpy.random.Generator")
     center = np.mean([anatomy.condyle_left, anatomy.condyle_right, anatomy.chin], axis=0)
     posed_center = j[:, :3, :3] @ center + j[:, :3, 3]
-    rot = matrix_from_compact_axis_angle(rng.normal(0.0, np.radians(anatomy.noise_rotation_deg), (len(j), 3)))
-    shift = rng.normal(0.0, anatomy.noise_translation_mm, (len(j), 3))
+    rotation_deg = anatomy.noise_rotation_deg if rotation_deg is None else rotation_deg
+    translation_mm = anatomy.noise_translation_mm if translation_mm is None else translation_mm
+    rot = matrix_from_compact_axis_angle(rng.normal(0.0, np.radians(rotation_deg), (len(j), 3)))
+    shift = rng.normal(0.0, translation_mm, (len(j), 3))
     noise = np.zeros_like(j)
     noise[:, :3, :3] = rot
     noise[:, :3, 3] = posed_center - np.einsum("fij,fj->fi", rot, posed_center) + shift

@@ -7,7 +7,7 @@ reads them exactly as it would read a real capture.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +15,10 @@ import numpy as np
 from usdjaw._version import __version__
 from usdjaw.capture.synthetic.anatomy import DEFAULT_SUBJECT, PRESETS, RANDOM_SUBJECT, Anatomy, get_anatomy
 from usdjaw.capture.synthetic.family import KINDS, draw_anatomy
+from usdjaw.capture.synthetic.floor import TRAINING_FACTOR, Floor, chin_floor
 from usdjaw.capture.synthetic.meshes import mandible_mesh, skull_mesh
 from usdjaw.capture.synthetic.motion import Motion, add_measurement_noise, corpus_motion, take_motion
+from usdjaw.capture.synthetic.realism import REALISM_OFF, REALISM_ON, Realism, add_glitches, apply_turns, off_manifold_turns
 from usdjaw.capture.synthetic.tmj import TMJModel
 from usdjaw.errors import InputError
 from usdjaw.io.atomic import atomic_outputs
@@ -68,6 +70,12 @@ class SyntheticSubject:
     mandible, skull : trimesh.Trimesh
     family : dict, optional
         For a random subject, the draw (:meth:`.family.FamilyDraw.as_dict`); None for a preset.
+    realism : Realism
+        The behaviours outside the rig's assumptions it carries (:mod:`.realism`).
+    take_turns : ndarray, shape (T, 3)
+        The take's turns off the manifold about its chin points (rad; zero without realism).
+    glitches : list of dict
+        The capture glitches in ``corpus_poses``: ``frame``, ``kind``, ``size_mm`` (:func:`.realism.add_glitches`).
     """
 
     anatomy: Anatomy
@@ -79,10 +87,31 @@ class SyntheticSubject:
     mandible: object = field(repr=False)
     skull: object = field(repr=False)
     family: dict | None = None
+    realism: Realism = REALISM_OFF
+    glitches: list = field(default_factory=list)
+    take_turns: np.ndarray | None = field(default=None, repr=False)
+    _floor: Floor | None = field(default=None, repr=False, compare=False)
 
     @property
     def landmarks(self) -> Landmarks:
         return self.model.landmarks()
+
+    def floor(self) -> Floor:
+        """The take's floor: the error of the best function of the chin point (:func:`.floor.chin_floor`)."""
+        if self._floor is None:
+            frames = len(self.take.poses)
+            if not self.realism.off_manifold:  # the truth is a function of the chin: no floor
+                self._floor = Floor(0.0, 0.0, np.zeros(frames))
+                return self._floor
+            training = take_motion(self.model, TRAINING_FACTOR * frames, np.random.default_rng([self.seed, 6]))
+            # The seating is independent of the motion and symmetric about zero, so its best guess at any
+            # chin point is no turn: only the hysteresis (deterministic given the motion) is regressed.
+            hysteresis = self.realism.with_levels(seating_mm=0.0)
+            training, turns = _turned(self.model, training, hysteresis, np.random.default_rng([self.seed, 7]))
+            chin = transform_points(training.poses, self.landmarks.chin)
+            self._floor = chin_floor(self.take.poses, self.take_turns, chin, turns, self.landmarks,
+                                     self.mandible.vertices)
+        return self._floor
 
     @property
     def take_chin(self) -> np.ndarray:
@@ -103,6 +132,7 @@ def make_subject(
     take_frames: int | None = None,
     noise: bool = True,
     kind: str | None = None,
+    realism: Realism | bool | None = None,
 ) -> SyntheticSubject:
     """Simulate a capture session of a preset or a random subject.
 
@@ -122,6 +152,11 @@ def make_subject(
         Add measurement noise to the corpus.
     kind : {"human", "creature"}, optional
         Only with ``name="random"`` (default ``"human"``).
+    realism : Realism or bool, optional
+        Behaviours outside the rig's assumptions (:mod:`.realism`): True for :data:`.realism.REALISM_ON`,
+        False for none. Default: on for a random subject, off for a preset (the presets are the tests'
+        reference subjects, and their files stay what they were). ``noise=False`` also drops the
+        realism's noise, but not its glitches.
 
     Returns
     -------
@@ -141,13 +176,23 @@ def make_subject(
         if kind is not None:
             raise InputError(f"kind applies only to subject {RANDOM_SUBJECT!r}; {name!r} is a preset (drop kind)")
         anatomy = get_anatomy(name)
+    realism = _realism(realism, name == RANDOM_SUBJECT)
     model = TMJModel(anatomy)
     take_frames = default_take_frames(frames) if take_frames is None else take_frames
     corpus = corpus_motion(model, int(frames), np.random.default_rng([seed, 0]))
     take = take_motion(model, int(take_frames), np.random.default_rng([seed, 1]))
+    take_turns = np.zeros((len(take.poses), 3))
+    if realism.off_manifold:  # streams 3 and 4: the realism-off subject keeps its draws
+        corpus = _turned(model, corpus, realism, np.random.default_rng([seed, 3]))[0]
+        take, take_turns = _turned(model, take, realism, np.random.default_rng([seed, 4]))
     measured = corpus.poses
     if noise:
-        measured = add_measurement_noise(corpus.poses, anatomy, np.random.default_rng([seed, 2]))
+        level = {}
+        if realism.noise_mm is not None:
+            reach = model.landmarks().reach
+            level = {"translation_mm": realism.noise_mm, "rotation_deg": float(np.degrees(realism.noise_mm / reach))}
+        measured = add_measurement_noise(corpus.poses, anatomy, np.random.default_rng([seed, 2]), **level)
+    measured, glitches = add_glitches(measured, model, realism, np.random.default_rng([seed, 5]))
     lm = model.landmarks()
     args = (lm.condyle_left, lm.condyle_right, lm.chin)
     return SyntheticSubject(
@@ -160,7 +205,26 @@ def make_subject(
         mandible=mandible_mesh(*args),
         skull=skull_mesh(*args),
         family=family,
+        realism=realism,
+        glitches=glitches,
+        take_turns=take_turns,
     )
+
+
+def _turned(model: TMJModel, motion: Motion, realism: Realism, rng: np.random.Generator) -> tuple[Motion, np.ndarray]:
+    """The motion with its truth turned off the manifold (:mod:`.realism`), and the turns (F, 3)."""
+    turns = off_manifold_turns(model, motion.controls, motion.closing, motion.poses, realism, rng)
+    return replace(motion, poses=apply_turns(model, motion.poses, turns)), turns
+
+
+def _realism(realism: Realism | bool | None, random_subject: bool) -> Realism:
+    if realism is None:
+        return REALISM_ON if random_subject else REALISM_OFF
+    if isinstance(realism, bool):
+        return REALISM_ON if realism else REALISM_OFF
+    if not isinstance(realism, Realism):
+        raise InputError(f"realism must be a Realism, True, False or None; got {type(realism).__name__}")
+    return realism
 
 
 def teeth_landmarks(landmarks: Landmarks | dict[str, np.ndarray]) -> np.ndarray:
@@ -220,6 +284,9 @@ def _info_document(subject: SyntheticSubject) -> dict:
         "take_segments": [list(s) for s in subject.take.segments],
         "presets": sorted(PRESETS),
     }
+    if subject.realism.enabled:  # a plain subject keeps its exact document
+        doc["realism"] = {**subject.realism.as_dict(), "take_floor": subject.floor().to_dict(),
+                          "glitches": subject.glitches}
     if subject.family is not None:  # presets keep their exact document
         doc["family"] = subject.family
         doc["anatomy"] = {f.name: _json_value(getattr(subject.anatomy, f.name)) for f in fields(subject.anatomy)}
