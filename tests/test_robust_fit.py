@@ -104,3 +104,58 @@ def test_one_percent_glitches_neither_fail_nor_inflate_the_fit():
     print(f"held-out error {errors[0]:.4f} -> {errors[1]:.4f} mm ({100 * (errors[1] / errors[0] - 1):+.2f} %)")
     assert errors[1] <= 1.1 * errors[0]
     assert clean.stats["rejected_frames"] == []
+
+
+def simulated_glitch_pair(seed, frames=3000):
+    """A realistic random human with its simulated glitches (1 %, 1-5 mm, swaps and jumps) and without them."""
+    from usdjaw.capture.synthetic.realism import REALISM_ON
+    from usdjaw.capture.synthetic.subject import make_subject
+
+    dirty = make_subject("random", frames, seed)
+    clean = make_subject("random", frames, seed, realism=REALISM_ON.with_levels(glitch_fraction=0.0))
+    return dirty, clean
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 4])
+def test_simulated_glitches_are_exactly_the_rejected_frames_and_change_nothing(seed):
+    dirty, clean = simulated_glitch_pair(seed)
+    # The same truth and noise, only the glitch frames differ.
+    frames = [g["frame"] for g in dirty.glitches]
+    others = np.setdiff1d(np.arange(len(dirty.corpus_poses)), frames)
+    np.testing.assert_array_equal(dirty.corpus_poses[others], clean.corpus_poses[others])
+    assert {g["kind"] for g in dirty.glitches} == {"swap", "jump"} and len(frames) == 30
+    lm = dirty.landmarks
+    fits = [fit_empirical_rig(s.corpus_poses, lm) for s in (clean, dirty)]
+    assert fits[0].stats["rejected_frames"] == []
+    assert [r["frame"] for r in fits[1].stats["rejected_frames"]] == frames
+    for r, g in zip(fits[1].stats["rejected_frames"], dirty.glitches):
+        assert r["distance_mm"] > 0.5 * g["size_mm"] and r["space_mm"] >= 0.0
+    v0, v1 = (f.stats["envelope_volume_mm3"] for f in fits)
+    errors = [error_stats(held_out_errors(clean.corpus_poses, clean.take.poses, lm, clean.mandible.vertices,
+                                          rigs=(), empirical=f)["empirical"]).mean_mm for f in fits]
+    print(f"seed {seed}: volume {100 * (v1 / v0 - 1):+.3f} %, held-out {errors[0]:.4f} -> {errors[1]:.4f} mm "
+          f"({100 * (errors[1] / errors[0] - 1):+.2f} %)")
+    assert abs(v1 / v0 - 1) <= 0.02
+    assert errors[1] <= 1.1 * errors[0]
+
+
+def test_one_far_point_neither_fails_nor_inflates_the_envelope():
+    """The robust envelope alone (no time test): a chin point 3 mm out is left outside, not contained."""
+    from usdjaw.solve.envelope_fit import fit_envelope
+    from usdjaw.solve.traditional import fit_traditional
+
+    s = cached_subject("human_a")
+    lm = s.landmarks
+    six = fit_traditional(s.corpus_poses, lm.frame.copy(), "6dof", rotation_scale=lm.reach)
+    chin = transform_points(six.poses, lm["chin"])
+    centre = chin.mean(axis=0)
+    f = int(np.argmax(np.linalg.norm(chin - centre, axis=1)))
+    dirty = chin.copy()
+    dirty[f] += 3.0 * (chin[f] - centre) / np.linalg.norm(chin[f] - centre)
+    clean_env = fit_envelope(chin, six.frame, max_outside=30)
+    outside = []
+    env = fit_envelope(dirty, six.frame, max_outside=30, outside=outside)
+    print(f"outside {outside[:5]}, volume {100 * (env.volume() / clean_env.volume() - 1):+.3f} %")
+    assert [i for i, gap in outside if gap > 1.0] == [f]
+    assert abs(env.volume() / clean_env.volume() - 1) <= 0.005

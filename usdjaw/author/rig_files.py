@@ -26,11 +26,17 @@ def _stats_for_usd(stats: dict) -> dict:
     out = dict(stats)
     if _REJECTED in out:
         rows = out[_REJECTED]
-        out[_REJECTED] = {
+        columns = {
             "frame": np.array([int(r["frame"]) for r in rows], dtype=np.int64),
             "distance_mm": np.array([float(r["distance_mm"]) for r in rows], dtype=np.float64),
             "reason": np.array([str(r["reason"]) for r in rows], dtype=str),
         }
+        # The robust fit's columns (which test, how far in chin space), when the fit wrote them.
+        if rows and all("test" in r for r in rows):
+            columns["test"] = np.array([str(r["test"]) for r in rows], dtype=str)
+        if rows and all("space_mm" in r for r in rows):
+            columns["space_mm"] = np.array([float(r["space_mm"]) for r in rows], dtype=np.float64)
+        out[_REJECTED] = columns
     return out
 
 
@@ -42,8 +48,12 @@ def _stats_from_usd(stats: dict) -> dict:
         frames = list(columns.get("frame", []))
         dist = list(columns.get("distance_mm", [0.0] * len(frames)))
         why = list(columns.get("reason", [""] * len(frames)))
-        out[_REJECTED] = [{"frame": int(f), "distance_mm": float(d), "reason": str(r)}
-                          for f, d, r in zip(frames, dist, why)]
+        rows = [{"frame": int(f), "distance_mm": float(d), "reason": str(r)} for f, d, r in zip(frames, dist, why)]
+        for key, kind in (("test", str), ("space_mm", float)):
+            if key in columns:
+                for row, value in zip(rows, columns[key]):
+                    row[key] = kind(value)
+        out[_REJECTED] = rows
     return out
 
 

@@ -16,14 +16,41 @@ from usdjaw.progress import Progress
 from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
+from usdjaw.solve.envelope_contain import OUTLIER_GAP_MM
 from usdjaw.solve.envelope_fit import fit_envelope
 from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.manifold import CENTER_COUNTS, choose_center_count, fit_manifold, uniform_centers
 from usdjaw.solve.outliers import find_outliers
-from usdjaw.solve.traditional import fit_traditional
-from usdjaw.solve.transforms import transform_points
+from usdjaw.solve.outliers_spatial import spatial_residuals
+from usdjaw.solve.traditional import fit_traditional, rig_residuals
+from usdjaw.solve.transforms import matrix_from_rig_params, transform_points
 
-__all__ = ["sample_envelope", "fit_empirical_rig"]
+__all__ = ["sample_envelope", "fit_empirical_rig", "manifold_residuals", "HOLDOUT_BLOCK", "MANIFOLD_MM",
+           "MANIFOLD_FACTOR", "MAX_REJECTED_SHARE"]
+
+#: Consecutive frames held out together when the centre count is chosen: 2 s at 24 fps, the
+#: correlation time of a slow disturbance the chin does not show (condylar seating). With single
+#: frames held out, a realistic random human (seed 0, 3000 frames) chose 192 centres that learnt the
+#: seating of each visit and missed the floor by +0.030 mm; with 2 s blocks, 48 centres and +0.018.
+HOLDOUT_BLOCK = 48
+#: A frame is off the manifold when its Eq. 6 residual exceeds this (mm) ...
+MANIFOLD_MM = 0.6
+#: ... and the median plus this many robust standard deviations (1.4826 MAD) of all residuals.
+MANIFOLD_FACTOR = 10.0
+#: The robust steps (envelope, manifold) leave out at most this share of the frames; beyond it the
+#: corpus is not a few glitches and the fit proceeds (or fails) on all of it.
+MAX_REJECTED_SHARE = 0.02
+
+
+def _allowed(frames: int) -> int:
+    return max(1, int(MAX_REJECTED_SHARE * frames))
+
+
+def manifold_residuals(manifold, chin: np.ndarray, params: np.ndarray, rotation_scale: float) -> np.ndarray:
+    """Norm of each frame's Eq. 6 residual against the manifold (mm), (F,): the pose its chin point gives."""
+    targets = matrix_from_rig_params(params, np.eye(4))
+    res, _, _ = rig_residuals(targets, manifold.params(chin), np.zeros(3), rotation_scale, False)
+    return np.sqrt(np.einsum("fi,fi->f", res, res))
 
 
 def sample_envelope(envelope: Envelope, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -79,37 +106,71 @@ def fit_empirical_rig(
     Returns
     -------
     EmpiricalJawRig
-        ``stats["rejected_frames"]`` lists the frames left out of every fit as
-        tracking glitches (:func:`usdjaw.solve.outliers.find_outliers`): dicts
-        of ``frame``, ``distance_mm`` and ``reason``; ``stats["frames"]`` counts
-        the frames fitted.
+        ``stats["rejected_frames"]`` lists the frames left out as tracking
+        glitches, dicts of ``frame``, ``distance_mm``, ``test`` and ``reason``:
+        ``"time"`` (:func:`usdjaw.solve.outliers.find_outliers`, left out of
+        every fit; ``space_mm`` adds how far its condyles are from its
+        chin-space neighbours', :mod:`usdjaw.solve.outliers_spatial`),
+        ``"envelope"`` (left outside the envelope, which does not stretch to
+        it) and ``"manifold"`` (off the fitted manifold; the manifold is refitted
+        without it). ``stats["frames"]`` counts the frames after the time test.
+        ``stats["envelope_outside"]`` (only when it happens): ``frames`` and
+        ``max_mm`` of real frames the containment left just outside
+        (less than ``OUTLIER_GAP_MM``) instead of failing the fit.
     """
     lm = check_landmarks(landmarks)
     reach = lm.reach
-    rejected = []
+    rejected: list[dict] = []
+    index = None
     try:
         poses = np.asarray(poses, dtype=np.float64)
     except (TypeError, ValueError):
         pass  # fit_traditional says what is wrong with the corpus
     if isinstance(poses, np.ndarray) and poses.ndim == 3 and poses.shape[1:] == (4, 4) and np.isfinite(poses).all():
         # Malformed corpora are left to fit_traditional's own checks and messages.
-        rejected = find_outliers(poses, np.stack([lm.chin, lm.condyle_left, lm.condyle_right]))
-        if rejected:
-            keep = np.ones(len(poses), dtype=bool)
-            keep[[r.frame for r in rejected]] = False
-            poses = poses[keep]
+        points = np.stack([lm.chin, lm.condyle_left, lm.condyle_right])
+        bone = np.concatenate([transform_points(poses, q) for q in points], axis=1)
+        found = find_outliers(poses, points)
+        keep = np.ones(len(poses), dtype=bool)
+        keep[[r.frame for r in found]] = False
+        space = spatial_residuals(bone, keep)
+        rejected = [{**r.to_dict(), "test": "time", "space_mm": float(space[r.frame])} for r in found]
+        index = np.flatnonzero(keep)
+        poses = poses[keep]
     six = fit_traditional(poses, lm.frame.copy(), "6dof", rotation_scale=reach, progress=progress)
     chin = transform_points(six.poses, lm.chin)
-    envelope = fit_envelope(chin, six.frame, resolution, progress=progress)
+    index = np.arange(len(chin)) if index is None else index
+    outside: list = []
+    envelope = fit_envelope(chin, six.frame, resolution, max_outside=_allowed(len(chin)), outside=outside,
+                            progress=progress)
+    # Far points were kept from pulling the envelope: outliers. Near ones are a shortfall of the containment.
+    rejected += [{"frame": int(index[i]), "distance_mm": gap, "test": "envelope",
+                  "reason": f"left outside the envelope by {gap:.2f} mm (a lone point the envelope does not "
+                  f"stretch to)"} for i, gap in outside if gap >= OUTLIER_GAP_MM]
+    short = [gap for _, gap in outside if gap < OUTLIER_GAP_MM]
     rng = np.random.default_rng(seed)
     sample = sample_envelope(envelope, 20000, rng)
     held_out = {}
     if n_centers is None:
         n_centers, held_out = choose_center_count(
-            chin, six.params, six.frame, sample, candidates, rng=np.random.default_rng(seed), rotation_scale=reach
+            chin, six.params, six.frame, sample, candidates, rng=np.random.default_rng(seed), rotation_scale=reach,
+            block=HOLDOUT_BLOCK,
         )
     centers = uniform_centers(sample, n_centers, np.random.default_rng(seed))
     manifold = fit_manifold(chin, six.params, six.frame, centers, rotation_scale=reach, progress=progress)
+    # Robust loss: frames far off the fitted manifold (against the spread of all frames) are left out, once.
+    residual = manifold_residuals(manifold, chin, six.params, reach)
+    median = float(np.median(residual))
+    limit = max(MANIFOLD_MM, median + MANIFOLD_FACTOR * 1.4826 * float(np.median(np.abs(residual - median))))
+    off = np.flatnonzero(residual > limit)
+    if 0 < len(off) <= _allowed(len(chin)):
+        rejected += [{"frame": int(index[i]), "distance_mm": float(residual[i]), "test": "manifold",
+                      "reason": f"off the manifold of its chin-space neighbours by {residual[i]:.2f} mm "
+                      f"(limit {limit:.2f} mm)"} for i in off]
+        fit_rows = np.setdiff1d(np.arange(len(chin)), off)
+        manifold = fit_manifold(chin[fit_rows], six.params[fit_rows], six.frame, centers, rotation_scale=reach,
+                                progress=progress)
+    rejected.sort(key=lambda r: r["frame"])
     stats = {
         "usdjaw": __version__,
         "frames": int(len(chin)),
@@ -117,8 +178,10 @@ def fit_empirical_rig(
         "held_out_error_by_centers": {str(k): float(v) for k, v in held_out.items()},
         "envelope_resolution": list(resolution),
         "envelope_volume_mm3": float(envelope.volume()),
-        "rejected_frames": [r.to_dict() for r in rejected],
+        "rejected_frames": rejected,
     }
+    if short:  # only when the containment fell short: clean fits keep their exact statistics
+        stats["envelope_outside"] = {"frames": len(short), "max_mm": float(max(short))}
     return EmpiricalJawRig(
         frame=six.frame, reference_point=lm.chin.copy(), envelope=envelope, manifold=manifold, stats=stats
     )

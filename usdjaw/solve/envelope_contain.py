@@ -14,7 +14,7 @@ from usdjaw.errors import FitError
 from usdjaw.solve.envelope import Envelope, spline_basis
 from usdjaw.solve.envelope_bounds import second_differences
 
-__all__ = ["CONTAIN_TOL_MM", "check_one_to_one", "inflate"]
+__all__ = ["CONTAIN_TOL_MM", "OUTLIER_GAP_MM", "OUTLIER_FACTOR", "check_one_to_one", "inflate"]
 #: Training points may end up at most this far outside the fitted envelope (mm).
 CONTAIN_TOL_MM = 0.05
 
@@ -26,6 +26,11 @@ _INFLATE_DAMPING = 1e-3
 _INFLATE_SMOOTH = 1e-2
 _BACKTRACKS = 4  # halvings of a containment step that would fold the map
 _FOLD_CHECK = 24  # grid points per axis of the fold check (before and after each step)
+
+#: Robust containment: a point this far outside the structured model (mm) ...
+OUTLIER_GAP_MM = 1.0
+#: ... and this many times the 99th percentile of all points' gaps does not pull the grid.
+OUTLIER_FACTOR = 4.0
 
 
 def check_one_to_one(grid: np.ndarray) -> None:
@@ -77,26 +82,49 @@ def _move_groups(shape: tuple[int, int, int], anchors: list[int]) -> np.ndarray:
     return moves
 
 
-def inflate(grid: np.ndarray, q: np.ndarray, s: np.ndarray, anchors: list[int]) -> np.ndarray:
+def inflate(
+    grid: np.ndarray, q: np.ndarray, s: np.ndarray, anchors: list[int], max_outside: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Move the grid (K, ny + 1, nx + 1, 3) until every point q (N, 3) is inside or within tolerance.
 
     Each step: the closest envelope point of every point still outside by
     more than :data:`_INFLATE_AIM` should move onto it (and that much beyond);
     the grid change solving this in least squares, damped and smoothed, is
     applied; see :func:`_move_groups` for what moves together.
+
+    With ``max_outside`` > 0 the fit is robust: points further outside the
+    structured model than :data:`OUTLIER_GAP_MM` and :data:`OUTLIER_FACTOR`
+    times the 99th percentile of all gaps do not pull the grid (one far point
+    would inflate it), and up to ``max_outside`` points may stay outside at
+    the end instead of failing the fit.
+
+    Returns
+    -------
+    grid : ndarray
+    outside : ndarray of int
+        Points left outside by more than :data:`CONTAIN_TOL_MM` (empty unless ``max_outside``).
+    gaps : ndarray of float
+        Their distances to the envelope (mm).
     """
     shape = grid.shape[:3]
     moves = _move_groups(shape, anchors)
     smooth = second_differences(shape) @ moves
     regular = _INFLATE_SMOOTH * smooth.T @ smooth + _INFLATE_DAMPING * np.eye(moves.shape[1])
     worst = np.inf
+    ignored = np.zeros(len(q), dtype=bool)
+    if max_outside > 0:
+        gap0 = np.linalg.norm(_envelope_of(grid).closest_sliders(q, guess=s)[1] - q, axis=1)
+        far = gap0 > max(OUTLIER_GAP_MM, OUTLIER_FACTOR * float(np.percentile(gap0, 99)))
+        if far.sum() <= max_outside:
+            ignored = far
     for _ in range(_INFLATE_STEPS):
         s, closest, _ = _envelope_of(grid).closest_sliders(q, guess=s)
         gap = np.linalg.norm(closest - q, axis=1)
-        out = np.flatnonzero(gap > _INFLATE_AIM)
-        if out.size == 0 or gap.max() > _INFLATE_PROGRESS * worst:
+        pulled = np.where(ignored, 0.0, gap)
+        out = np.flatnonzero(pulled > _INFLATE_AIM)
+        if out.size == 0 or pulled.max() > _INFLATE_PROGRESS * worst:
             break  # all in, or stalled (points at the tip of B, steps that would fold)
-        worst = gap.max()
+        worst = pulled.max()
         target = q[out] + _INFLATE_AIM * (q[out] - closest[out]) / gap[out, None]
         design = _design(s[out], shape)
         flat = grid.reshape(-1, 3)
@@ -105,10 +133,11 @@ def inflate(grid: np.ndarray, q: np.ndarray, s: np.ndarray, anchors: list[int]) 
         grid = _unfolded_step(grid, step.reshape(grid.shape))
     else:
         gap = np.linalg.norm(_envelope_of(grid).closest_sliders(q, guess=s)[1] - q, axis=1)
-    if gap.max() > CONTAIN_TOL_MM:
+    outside = np.flatnonzero(gap > CONTAIN_TOL_MM)
+    if len(outside) > max_outside:
         raise FitError(
-            f"fit_envelope: {int(np.sum(gap > CONTAIN_TOL_MM))} chin points stay up to {gap.max():.3f} mm outside "
+            f"fit_envelope: {len(outside)} chin points stay up to {gap.max():.3f} mm outside "
             f"the envelope (tolerance {CONTAIN_TOL_MM} mm); the corpus may contain outliers far from the shield: "
             "remove frames with tracking errors"
         )
-    return grid
+    return grid, outside, gap[outside]

@@ -57,6 +57,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.spatial import cKDTree
 
 from usdjaw.errors import FitError
 from usdjaw.progress import Progress, as_progress
@@ -82,6 +83,8 @@ def fit_envelope(
     frame: ArrayLike,
     resolution: tuple[int, int] = (12, 12),
     *,
+    max_outside: int = 0,
+    outside: list | None = None,
     progress: Progress | None = None,
 ) -> Envelope:
     """Fit Posselt's envelope to captured chin points.
@@ -97,6 +100,13 @@ def fit_envelope(
     resolution : (int, int)
         Grid intervals ``(ny, nx)``; both at least 3, nx even (the midline is
         the middle column).
+    max_outside : int
+        Robust fit: up to this many points may stay outside instead of failing the fit; lone points
+        (:func:`lone_points`) are left out of the fit and points far outside the structured model do
+        not pull it (:func:`.envelope_contain.inflate`), so one glitch does not inflate it.
+    outside : list, optional
+        Receives ``(index, distance_mm)`` of every point left outside by more than
+        :data:`CONTAIN_TOL_MM`.
     progress : Progress, optional
         Receives the fit's steps (``usdjaw.progress``); None reports nothing.
 
@@ -117,8 +127,12 @@ def fit_envelope(
     ny, nx = _check_resolution(resolution)
     q = transform_points(invert_rigid(c), points)
     _check_spread(q)
+    lone = lone_points(q) if max_outside > 0 else np.zeros(len(q), dtype=bool)
+    if lone.sum() > max_outside:
+        lone[:] = False  # not a few glitches: fit everything (and fail if it cannot be contained)
+    used = np.flatnonzero(~lone)
     with as_progress(progress).task("fit envelope", total=4, unit="stage") as stage:
-        cyl = cylindrical(q)
+        cyl = cylindrical(q[used])
         extremes = extremal_points(*cyl)
         stage.advance()
         model = ShieldModel(nx, ny, SHEETS, extremes)
@@ -127,10 +141,39 @@ def fit_envelope(
         grid = model.nodes()
         check_one_to_one(grid)
         stage.advance()
-        grid = inflate(grid, q, s, model.anchor_nodes())
+        grid, left_out, gaps = inflate(grid, q[used], s, model.anchor_nodes(), int(max_outside - lone.sum()))
         stage.advance()
     skull = transform_points(c, grid.reshape(-1, 3)).reshape(grid.shape)
-    return Envelope(skull[0], skull[-1], skull[1:-1])
+    envelope = Envelope(skull[0], skull[-1], skull[1:-1])
+    if outside is not None:
+        found = {int(used[i]): float(g) for i, g in zip(left_out, gaps)}
+        if lone.any():
+            projected, _ = envelope.project(points[lone])
+            found.update({int(i): float(g) for i, g in zip(np.flatnonzero(lone),
+                                                          np.linalg.norm(projected - points[lone], axis=1))})
+        outside.extend((i, g) for i, g in sorted(found.items()) if g > CONTAIN_TOL_MM)
+    return envelope
+
+
+#: Chin-space neighbours of the lone-point test.
+LONE_NEIGHBOURS = 4
+#: A point is lone when its distance to its LONE_NEIGHBOURS-th neighbour exceeds this many times the
+#: median of its neighbours' own such distances ...
+LONE_FACTOR = 5.0
+#: ... and this distance (mm).
+LONE_MM = 1.0
+
+
+def lone_points(q: np.ndarray) -> np.ndarray:
+    """Points far from the cloud where their neighbours are not (a local outlier factor), (N,) bool.
+
+    A real frame, however fast, lies among frames as sparse as itself (its
+    neighbours in time); a glitch off a densely traced border does not.
+    """
+    dist, idx = cKDTree(q).query(q, k=LONE_NEIGHBOURS + 1)
+    reach = dist[:, -1]
+    local = np.median(reach[idx[:, 1:]], axis=1)
+    return (reach > LONE_FACTOR * local) & (reach > LONE_MM)
 
 
 # ---------------------------------------------------------------------- checks

@@ -86,6 +86,7 @@ def choose_center_count(
     holdout: float = 0.2,
     refine: bool = False,
     rotation_scale: float | None = None,
+    block: int = 1,
 ) -> tuple[int, dict[int, float]]:
     """Pick the number of centres by held-out pose error.
 
@@ -121,6 +122,10 @@ def choose_center_count(
         Refine each candidate as well: seconds per candidate instead of
         tens of milliseconds.
     rotation_scale : float, optional
+    block : int
+        Frames held out together (consecutive in the corpus). 1 holds out single frames, as argued
+        above; longer blocks keep frames that share a slow disturbance the chin does not show (a
+        condylar seating, docs/design-notes.md#realism) from scoring each other.
 
     Returns
     -------
@@ -137,7 +142,9 @@ def choose_center_count(
         raise FitError(f"candidates must be centre counts >= 2, got {candidates}")
     gen = np.random.default_rng(rng)
     held = np.zeros(len(p), dtype=bool)
-    held[gen.permutation(len(p))[: max(1, round(holdout * len(p)))]] = True
+    blocks = -(-len(p) // block)
+    chosen = gen.permutation(blocks)[: max(1, round(holdout * blocks))]
+    held[(chosen[:, None] * block + np.arange(block)).ravel().clip(0, len(p) - 1)] = True
     # A short corpus cannot support the larger counts: they are not candidates, not failures.
     check_enough_points(int((~held).sum()), counts[0])
     counts = [n for n in counts if MIN_POINTS_PER_CENTER * n <= (~held).sum()]
