@@ -40,6 +40,10 @@ SLOW_TESTS = {
     "tests/test_rig_speed_paths.py::test_the_grid_is_built_only_after_many_queries": "4.4 s",
     "tests/test_validate.py::test_validate_command": "4 s",
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
+    "tests/test_report.py::test_report_splits_the_floor_from_what_the_fit_adds": "36 s",
+    "tests/test_robust_fit.py::test_one_far_point_neither_fails_nor_inflates_the_envelope": "20 s",
+    "tests/test_synthetic_realism.py::test_synth_flags": "10 s (two synth subprocesses)",
+    "tests/test_fidelity.py": "about a minute a subject (9000 frames, realism on and off)",
 }
 
 

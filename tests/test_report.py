@@ -83,3 +83,33 @@ def test_report_retarget_usage_errors(retarget_inputs, subject_dir, tmp_path):
     with pytest.raises(SystemExit):
         report_cmd.main([str(subject_dir / "corpus.npz"), "--poses", "p.json", *common])  # --poses alone
     assert not (tmp_path / "r").exists()
+
+
+def test_report_splits_the_floor_from_what_the_fit_adds(tmp_path, capsys):
+    """A realistic synthetic take carries its floor (subject.json): the report splits the empirical error."""
+    import numpy as np
+    from usdjaw.capture.synthetic.subject import make_subject
+    from usdjaw.pipeline.report import error_table, report_files
+    from usdjaw.solve.evaluation import error_stats, held_out_errors
+
+    s = make_subject("random", 1500, 2)
+    folder = tmp_path / "subject"
+    write_subject(s, folder)
+    run = report_files(folder / "corpus.npz", folder / "test_gt.npz", folder / "landmarks.json",
+                       folder / "mandible.obj", tmp_path / "report", n_centers=48)
+    floor = run.details["floor"]
+    # The floor is the simulator's, independently recomputed here; the split adds up to the empirical mean.
+    assert floor["mean_mm"] == pytest.approx(s.floor().mean_mm, rel=1e-12) and floor["mean_mm"] > 0.05
+    assert floor["mean_mm"] + floor["fit_adds_mm"] == pytest.approx(run.details["empirical"]["mean_mm"], rel=1e-12)
+    # The floor is the expected error of the best function over the motion; on one short take (375 frames,
+    # a few seating periods) a rig can fall below it by chance: -0.013 mm here. Longer takes: +0.003-0.007.
+    assert floor["fit_adds_mm"] > -0.02
+    text = "\n".join(error_table(run.details))
+    assert "floor" in text and "fit adds" in text
+    assert json.loads((tmp_path / "report" / "errors.json").read_text())["floor"] == floor
+
+
+def test_a_take_without_realism_has_no_floor(subject_dir):
+    from usdjaw.pipeline.report import take_floor
+
+    assert take_floor(subject_dir / "test_gt.npz", 750) is None  # a preset: its truth is a function of the chin

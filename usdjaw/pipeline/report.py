@@ -35,6 +35,7 @@ __all__ = [
     "write_report",
     "report_files",
     "retarget_take_errors",
+    "take_floor",
     "write_retarget_report",
     "retarget_report_files",
     "error_table",
@@ -54,7 +55,7 @@ class ReportRun:
     written: list[Path]
 
 
-def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False) -> dict:
+def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False, floor: dict | None = None) -> dict:
     """Evaluate the rigs on the take and write :data:`REPORT_FILES` into ``out``; returns the ``errors.json`` content.
 
     Parameters
@@ -68,6 +69,9 @@ def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False)
     vertices : ndarray, shape (N, 3)
         Mandible at neutral, for the error metric.
     force : bool
+    floor : dict, optional
+        The take's floor (:func:`take_floor`): the JSON gets ``floor`` with ``mean_mm``, ``p95_mm``,
+        ``source`` and ``fit_adds_mm``, the empirical rig's mean above it.
     """
     from usdjaw.plot.report import plot_envelope_bijectivity, plot_envelope_centers, plot_error_curves
 
@@ -85,6 +89,8 @@ def write_report(out: Path, rig, corpus, take, landmarks, vertices, force=False)
                            "max": float(measure.max())},
         "inputs": {"corpus": corpus.source, "corpus_sha256": corpus.sha256, "take": take.source},
     }
+    if floor is not None:
+        details["floor"] = {**floor, "fit_adds_mm": summary["empirical"]["mean_mm"] - floor["mean_mm"]}
     with atomic_outputs([out / name for name in REPORT_FILES], force=force) as (tj, te, tb, tc):
         tj.write_text(json.dumps(details, indent=2) + "\n", encoding="utf-8")
         plot_error_curves(errors, te, f"weighted vertex error on the held-out take ({len(take.poses)} frames)")
@@ -138,7 +144,28 @@ def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_
     check_corpus_matches_landmarks(corpus.poses, corpus.source, landmarks, str(landmarks_path))
     with mesh_memory(mesh_path, len(vertices), f"measuring the rigs on {len(take.poses)} take frames"):
         rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
-        return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force), written)
+        floor = take_floor(take_path, len(take.poses))
+        return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force, floor=floor), written)
+
+
+def take_floor(take_path: Path, frames: int) -> dict | None:
+    """The take's floor when it is a synthetic take whose ``subject.json`` beside it carries one, else None.
+
+    The floor (docs/design-notes.md#the-floor) needs the truth only the simulator has (the turns off
+    the manifold and a training take), so ``usdjaw synth`` writes it into ``subject.json``
+    (``realism.take_floor``); a subject without realism has none (its truth is a function of the chin).
+    A ``subject.json`` of another take length is not this take's, and is ignored.
+    """
+    info_path = Path(take_path).parent / "subject.json"
+    try:
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    floor = info.get("realism", {}).get("take_floor") if isinstance(info, dict) else None
+    if not isinstance(floor, dict) or info.get("take_frames") != frames or "mean_mm" not in floor:
+        return None
+    return {"mean_mm": float(floor["mean_mm"]), "p95_mm": float(floor.get("p95_mm", float("nan"))),
+            "source": str(info_path)}
 
 
 def retarget_take_errors(rig, take_poses, landmarks, vertices) -> np.ndarray:
@@ -244,8 +271,16 @@ def _table(details: dict, title: str, label: str, names) -> list[str]:
 
 def error_table(details: dict) -> list[str]:
     """The rig comparison's table (lines of text) from the ``errors.json`` content."""
-    return _table(details, f"weighted vertex error on the held-out take ({details['take_frames']} frames, mm)",
-                  "rig", ("1dof", "3dof", "5dof", "empirical"))
+    lines = _table(details, f"weighted vertex error on the held-out take ({details['take_frames']} frames, mm)",
+                   "rig", ("1dof", "3dof", "5dof", "empirical"))
+    floor = details.get("floor")
+    if floor is not None:
+        lines += [
+            "  of the empirical rig's mean:",
+            f"    floor      {floor['mean_mm']:9.4f}  (the best function of the chin point: no chin-driven rig does better)",
+            f"    fit adds   {floor['fit_adds_mm']:+9.4f}  (what the fitted rig adds to it)",
+        ]
+    return lines
 
 
 def retarget_table(details: dict) -> list[str]:
