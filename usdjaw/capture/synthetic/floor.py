@@ -32,8 +32,10 @@ the pose a chin function cannot know is left to estimate; a rig fitted on a
 measured corpus has none of this, and any rig that is a function of the
 chin has at least the true floor. With realism off the estimate is exactly
 zero. Its own estimation error (the noise of a mean over the neighbours)
-raises it slightly: doubling the training take changed the floor of the
-random humans by less than 0.002 mm (benchmarks/fidelity.py).
+raises it slightly: doubling the training take changed the floor of random
+humans 0-2 (3000 frames) by -0.0009 to +0.0002 mm. It is the expected error
+over the motion: on one short take a rig can fall below it by chance
+(-0.013 mm on a 375-frame take, tests/test_report.py).
 """
 
 from __future__ import annotations
