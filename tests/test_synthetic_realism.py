@@ -93,7 +93,7 @@ def test_seating_is_slow_bounded_and_independent_of_the_motion(real):
 def test_glitches_are_rare_isolated_of_the_stated_size_and_some_are_swaps(real, plain):
     g = real.glitches
     frames = np.array([x["frame"] for x in g])
-    assert len(g) == int(0.01 * FRAMES) and np.all(np.diff(frames) >= 5)
+    assert len(g) == int(0.01 * FRAMES) and np.all(np.diff(frames) >= 12)
     assert {x["kind"] for x in g} == {"swap", "jump"}
     # Independently of the generator's bookkeeping: compare the measured corpus with the truth.
     pts = landmark_points(real)
@@ -146,7 +146,8 @@ def test_synth_flags(tmp_path):
     on = tmp_path / "on"
     proc = run_cli("synth", "--subject", "human_a", "--frames", "600", "--realism", "on", "--seating", "0",
                    "--out", str(on))
-    assert proc.returncode == 0, proc.stderr and "take floor" in proc.stdout
+    assert proc.returncode == 0, proc.stderr
+    assert "take floor" in proc.stdout
     info = json.loads((on / SUBJECT_FILES["info"]).read_text())["realism"]
     assert info["seating_mm"] == 0.0 and info["hysteresis_mm"] == REALISM_ON.hysteresis_mm
     assert len(info["glitches"]) == 6 and info["take_floor"]["mean_mm"] > 0.0

@@ -25,7 +25,7 @@ them exactly. Real jaws do not: these behaviours, each switchable in
   :func:`.motion.add_measurement_noise`, at ``noise_mm`` per axis and
   ``noise_mm / reach`` rad of rotation, instead of the anatomy's own figures.
 * **Capture glitches** (``glitch_fraction`` of the corpus frames, isolated,
-  at least 5 frames apart and not within 5 frames of either end): each
+  at least 12 frames apart and not within 5 frames of either end): each
   moves the landmarks (chin, condyles) by ``glitch_mm`` at most. A share
   ``swap_share`` are whole-bone swaps: the skull's and the mandible's markers
   are exchanged, so the measured pose ``S^-1 J_world`` becomes ``J^-1``
@@ -52,7 +52,10 @@ from usdjaw.solve.transforms import invert_rigid, transform_points
 __all__ = ["Realism", "REALISM_ON", "REALISM_OFF", "off_manifold_turns", "apply_turns", "seating_process",
            "add_glitches", "glitch_size"]
 
-_EDGE = 5  # frames at either end of the corpus that never glitch (and the least spacing of two glitches)
+_EDGE = 5  # frames at either end of the corpus that never glitch
+# Least spacing of two glitches (0.5 s). At 5 frames, three glitches in 10 frames (random human 5,
+# 9000 frames) predicted each other in the time test and all three passed.
+_SPACING = 12
 
 
 @dataclass(frozen=True)
@@ -232,7 +235,7 @@ def add_glitches(
         for f in rng.permutation(pool):
             if n == 0:
                 return
-            if not taken[max(f - _EDGE + 1, 0) : f + _EDGE].any():
+            if not taken[max(f - _SPACING + 1, 0) : f + _SPACING].any():
                 taken[f] = True
                 chosen.append((int(f), kind))
                 n -= 1
