@@ -46,6 +46,10 @@ SLOW_TESTS = {
     "tests/test_drivers_arkit.py::test_cli_bad_take_is_one_line_and_writes_nothing": "6 s, a subprocess",
     "tests/test_capture_register.py": "25 s: a rendered face-scan session, its registration, a tracked take",
     "tests/test_capture_calibrate_peer.py": "30 s: 20 ChArUco views calibrated by usdjaw and by OpenCV",
+    "tests/test_report.py::test_report_splits_the_floor_from_what_the_fit_adds": "36 s",
+    "tests/test_robust_fit.py::test_one_far_point_neither_fails_nor_inflates_the_envelope": "20 s",
+    "tests/test_synthetic_realism.py::test_synth_flags": "10 s (two synth subprocesses)",
+    "tests/test_fidelity.py": "about a minute a subject (9000 frames, realism on and off)",
 }
 
 
