@@ -63,6 +63,10 @@ def _asset_reference(asset: Path, out: Path) -> str:
     return relative if relative.startswith("../") else f"./{relative}"
 
 
+#: Public name for layers of other modules that sublayer an asset (``usdjaw view``'s keys layer).
+asset_reference = _asset_reference
+
+
 def define_skel_animation(
     layer: Sdf.Layer,
     path: Sdf.Path,

@@ -20,6 +20,7 @@ COMMANDS = {
     "capture": ("usdjaw.cli.capture", "camera capture: render a synthetic session, calibrate cameras, track marker cubes"),
     "retarget": ("usdjaw.cli.retarget", "adapt a rig to a new character from a few extremal poses (new character layer)"),
     "report": ("usdjaw.cli.report", "traditional vs empirical rig on a held-out take: plots and errors.json"),
+    "view": ("usdjaw.cli.view", "the rig in a browser: sliders, chin handle, takes, set key (pip install \"usdjaw[view]\")"),
     "validate": ("usdjaw.cli.validate", "check a USD file: UsdValidation plus the JawRig rules; exit 1 on errors"),
     "clean": ("usdjaw.cli.clean", "remove temporary files that killed runs left in output folders"),
     "plugin-path": ("usdjaw.cli.plugin_path", "print what to put in PXR_PLUGINPATH_NAME for usdview and DCCs"),
