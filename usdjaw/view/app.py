@@ -140,7 +140,8 @@ class JawViewer:
         self.curves_node = None
         if segments:
             self.curves_node = api.add_line_segments("/envelope/curves", _mm(np.concatenate(segments)),
-                                                     colors=_CURVE_COLOR, line_width=2.0, visible=False)
+                                                     colors=_CURVE_COLOR, thickness=2.0, thickness_units="screen",
+                                                     visible=False)
         self.centers_node = api.add_point_cloud("/centers", _mm(s.centers), colors=_CENTER_COLOR, point_size=0.012,
                                                 point_shape="circle")
         self.handle = api.add_transform_controls("/chin", scale=HANDLE_MM * SCENE_PER_MM, disable_rotations=True,
@@ -249,6 +250,7 @@ class JawViewer:
     def show_frame(self, frame: float) -> PoseState:
         """Show the take's frame nearest ``frame``."""
         i = int(np.clip(np.searchsorted(self.take.times, frame), 0, len(self.take.times) - 1))
+        self.timeline.value = float(self.take.times[i])
         state = self.jaw.set_take_frame(self.take.times[i], self.take.poses[i])
         self._show(state, move_handle=True, sync_sliders=True)
         return state
@@ -260,7 +262,6 @@ class JawViewer:
                 continue
             start = time.perf_counter()
             i = (int(np.searchsorted(self.take.times, self.timeline.value)) + 1) % len(self.take.times)
-            self.timeline.value = float(self.take.times[i])
             self.show_frame(self.take.times[i])
             time.sleep(max(0.0, 1.0 / self.take.fps - (time.perf_counter() - start)))
 

@@ -29,7 +29,8 @@ __all__ = ["Take", "TAKE_MISMATCH_MM", "FRAME_MISMATCH_MM", "load_truth_take", "
 #: of 10 on each side, not more).
 TAKE_MISMATCH_MM = 0.25
 
-#: Largest difference between an animation layer's jaw frame (its JawRig's) and the viewed rig's.
+#: Largest difference between any stored array of an animation layer's JawRig and the viewed rig's
+#: (a layer baked over the same file composes the same doubles, so any difference is another rig).
 FRAME_MISMATCH_MM = 1e-6
 
 
@@ -91,6 +92,23 @@ def load_truth_take(path: os.PathLike | str, scene: RigScene, fps: float = 24.0)
     return Take(path, np.asarray(corpus.times, dtype=np.float64), poses, truth, fps)
 
 
+def _differences(a, b) -> list[str]:
+    """Names of the stored rig arrays in which rigs ``a`` and ``b`` differ (beyond :data:`FRAME_MISMATCH_MM`)."""
+    pairs = {
+        "jaw frame": (a.frame, b.frame),
+        "reference point": (a.reference_point, b.reference_point),
+        "envelope": (a.envelope.sheets, b.envelope.sheets),
+        "RBF centres": (a.manifold.centers, b.manifold.centers),
+        "RBF weights": (a.manifold.weights, b.manifold.weights),
+    }
+    out = []
+    for name, (x, y) in pairs.items():
+        x, y = np.asarray(x), np.asarray(y)
+        if x.shape != y.shape or float(np.abs(x - y).max(initial=0.0)) > FRAME_MISMATCH_MM:
+            out.append(name)
+    return out
+
+
 def load_animation(path: os.PathLike | str, scene: RigScene) -> Take:
     """Read the jaw poses of an animation layer written by ``usdjaw bake`` over the scene's rig.
 
@@ -108,11 +126,11 @@ def load_animation(path: os.PathLike | str, scene: RigScene) -> Take:
 
     path = Path(path)
     stage, prim, rig = open_rig(path)
-    off = float(np.abs(np.asarray(rig.frame) - scene.rig.frame).max())
-    if off > FRAME_MISMATCH_MM or float(np.abs(rig.reference_point - scene.rig.reference_point).max()) > FRAME_MISMATCH_MM:
+    differs = _differences(rig, scene.rig)
+    if differs:
         raise InputError(
-            f"{path}: this animation was baked for another rig (its jaw frame differs from {scene.path}'s by "
-            f"{off:.3g} mm); open it with the rig it was baked over"
+            f"{path}: this animation was baked for another rig (its JawRig's {', '.join(differs)} differ from "
+            f"{scene.path}'s); open it with the rig it was baked over"
         )
     animations = [p for p in stage.Traverse() if p.IsA(UsdSkel.Animation)]
     if not animations:
