@@ -84,3 +84,19 @@ def test_usd_imported_before_usdjaw_still_registers_if_no_stage_exists():
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "True"
+
+
+def test_only_the_viewer_loads_its_gui_toolkit():
+    # usdjaw.view (viser, Playwright) is an optional extra: the rest of usdjaw, the CLI included, and the
+    # viewer's pipeline module and command until they run, load neither.
+    script = textwrap.dedent(
+        """
+        import json, sys
+        import usdjaw, usdjaw.author, usdjaw.pipeline.bake, usdjaw.pipeline.view, usdjaw.cli.main, usdjaw.cli.view
+        print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("viser", "playwright")
+                                or m.startswith("usdjaw.view"))))
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout.strip().splitlines()[-1]) == []

@@ -96,11 +96,15 @@ class JawViewer:
         self.last_key_error: str | None = None
         self._playing = threading.Event()
         self._closed = threading.Event()
+        self._pending: tuple[str, bool] | None = None
+        self._wake = threading.Condition()
         self._build_scene()
         self._build_gui()
         self._show(self.jaw.current, move_handle=True, sync_sliders=True)
         self._player = threading.Thread(target=self._play_loop, name="usdjaw-view-play", daemon=True)
         self._player.start()
+        self._worker = threading.Thread(target=self._work_loop, name="usdjaw-view-pose", daemon=True)
+        self._worker.start()
         if prepare:
             threading.Thread(target=scene.rig.prepare_direct_manipulation, name="usdjaw-view-grid", daemon=True).start()
 
@@ -117,6 +121,8 @@ class JawViewer:
 
     def close(self) -> None:
         self._closed.set()
+        with self._wake:
+            self._wake.notify()
         self._playing.clear()
         self.server.stop()
 
@@ -215,12 +221,51 @@ class JawViewer:
     def _on_slider(self, event) -> None:
         if event.client is None:  # set by the server to follow a drag or a take
             return
-        self._show(self.jaw.set_sliders([s.value for s in self.sliders]), move_handle=True)
+        self._request("sliders")
 
     def _on_handle(self, event) -> None:
-        state = self.jaw.set_chin(np.asarray(self.handle.position, dtype=np.float64) / SCENE_PER_MM)
-        # During a drag viser does not echo the handle back to the dragging client; snap it at the release.
-        self._show(state, move_handle=event.phase == "end", sync_sliders=True)
+        self._request("chin", end=event.phase == "end")
+
+    def _request(self, kind: str, end: bool = False) -> None:
+        """Queue a recomputation from the current controls; the newest input wins.
+
+        viser runs sync callbacks on a thread pool, possibly out of order, but
+        it updates the handle's and the sliders' values in message order before
+        calling them. One worker reading those values when it computes
+        therefore always ends on the last input, and drops the intermediate
+        ones it could not keep up with instead of falling behind.
+        """
+        with self._wake:
+            self._pending = (kind, end or (self._pending is not None and self._pending[1]))
+            self._wake.notify()
+
+    def _work_loop(self) -> None:
+        while True:
+            with self._wake:
+                while self._pending is None and not self._closed.is_set():
+                    self._wake.wait(0.5)
+                if self._closed.is_set():
+                    return
+                kind, end = self._pending
+                self._pending = None
+            try:
+                self.apply(kind, end)
+            except Exception as exc:  # noqa: BLE001 -- shown in the browser; the server goes on
+                self.status.content = f"**error**: {exc}"
+
+    def apply(self, kind: str, end: bool = False) -> PoseState:
+        """Compute and show the pose for the current sliders (``"sliders"``) or handle (``"chin"``).
+
+        ``end``: the drag was released, so the handle is snapped onto the envelope
+        in the dragging browser too (viser does not echo it during a drag).
+        """
+        if kind == "sliders":
+            state = self.jaw.set_sliders([s.value for s in self.sliders])
+            self._show(state, move_handle=True)
+        else:
+            state = self.jaw.set_chin(np.asarray(self.handle.position, dtype=np.float64) / SCENE_PER_MM)
+            self._show(state, move_handle=end, sync_sliders=True)
+        return state
 
     def _on_timeline(self, event) -> None:
         if event.client is None or self.take is None:

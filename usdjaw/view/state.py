@@ -107,11 +107,13 @@ class JawState:
         """Direct manipulation: a chin point (3,) -> pose; outside points are projected onto the envelope."""
         start = time.perf_counter()
         q = np.asarray(chin, dtype=np.float64).reshape(3)
-        poses, inside = self.rig.pose_from_chin(q)
-        projected, _ = self.rig.envelope.project(q.reshape(1, 3))
+        # One projection, then Phi and Eq. 1 on the projected point: what pose_from_chin does, without
+        # projecting a second time to also know where the chin ended up (a projection is the cost).
+        projected, inside = self.rig.envelope.project(q.reshape(1, 3))
+        pose = self.rig.manifold.poses(projected, self.rig.frame)[0]
         sliders = np.clip(self.rig.envelope.sliders(projected), 0.0, 1.0)[0]
         return self._publish(source="chin", sliders=sliders, requested_chin=q, chin=projected[0],
-                             inside=bool(inside[0]), pose=poses[0], seconds=time.perf_counter() - start)
+                             inside=bool(inside[0]), pose=pose, seconds=time.perf_counter() - start)
 
     def set_take_frame(self, frame: float, pose: np.ndarray) -> PoseState:
         """A take's pose at ``frame`` (shown as it is; the sliders follow its chin point)."""
