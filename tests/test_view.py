@@ -180,3 +180,40 @@ def test_viewer_serves_plays_a_take_and_shows_the_heat_map_without_a_browser(rig
         assert viewer.state.count >= count + 5 and viewer.state.frame > take.times[10]
     finally:
         viewer.close()
+
+
+def test_a_traditional_rig_is_driven_by_the_same_chin_point_and_one_of_another_subject_is_refused(
+        rig_file, subject_dir, tmp_path):
+    from usdjaw.capture.synthetic.subject import make_subject, write_subject
+    from usdjaw.pipeline.view import open_viewer
+    from usdjaw.solve.transforms import rig_params_from_matrix
+
+    proc = run_cli("fit", str(subject_dir / "corpus.npz"), "--landmarks", str(subject_dir / "landmarks.json"),
+                   "--mesh", str(subject_dir / "mandible.obj"), "--rig", "3dof", "--out", str(tmp_path / "3dof"))
+    assert proc.returncode == 0, proc.stderr
+    viewer = open_viewer(rig_file, compare=tmp_path / "3dof", port=0, prepare=False)
+    try:
+        frame = viewer.compare.frame
+        for sliders in ([0.5, 0.5, 0.5], [0.3, 0.9, 0.7]):
+            for slider, v in zip(viewer.sliders, sliders):
+                slider.value = v
+            state = viewer.apply("sliders")
+            pose = viewer.compare_pose
+            chin = pose[:3, :3] @ viewer.scene.rig.reference_point + pose[:3, 3]
+            assert np.linalg.norm(chin - state.chin) < 1e-6  # three unknowns, three coordinates: reached
+            theta = rig_params_from_matrix(pose, frame)
+            assert np.abs(theta[[2, 3, 4]]).max() < 1e-9  # only the 3-DOF rig's phi_x, phi_y, t_z move
+            gap = np.linalg.norm(transform_points(pose, viewer.scene.mandible.vertices)
+                                 - transform_points(state.pose, viewer.scene.mandible.vertices), axis=1).max()
+            assert gap > 0.05  # the hinge-and-slide rig puts the rest of the mandible elsewhere
+        assert "3dof rig: chin missed by 0.000 mm" in viewer.compare_status.content
+    finally:
+        viewer.close()
+
+    other = tmp_path / "other"
+    write_subject(make_subject("human_b", 600, 0), other)
+    proc = run_cli("fit", str(other / "corpus.npz"), "--landmarks", str(other / "landmarks.json"), "--rig", "3dof",
+                   "--out", str(tmp_path / "other_fit"))
+    assert proc.returncode == 0, proc.stderr
+    with pytest.raises(InputError, match="fitted on another subject"):
+        open_viewer(rig_file, compare=tmp_path / "other_fit", port=0, prepare=False)

@@ -24,6 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
     take = parser.add_mutually_exclusive_group()
     take.add_argument("--anim", type=Path, help="animation layer baked over this rig (usdjaw bake)")
     take.add_argument("--take", type=Path, help="ground-truth take .npz of the rig's subject (error heat map)")
+    parser.add_argument("--compare", type=Path, metavar="FIT_DIR",
+                        help="fit.json (or its folder) of a traditional rig fitted on the same corpus "
+                        "(usdjaw fit --rig 3dof --out DIR), drawn beside and driven by the same chin point")
     parser.add_argument("--keys", type=Path, help="layer that 'set key' writes (.usda); sublayers RIG")
     parser.add_argument("--prim", help="JawRig prim path when the file holds several")
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine)")
@@ -46,8 +49,8 @@ def run(args: argparse.Namespace) -> int:
     if args.sliders:
         parse_sliders(args.sliders)
         print("usdjaw view: --sliders applies to --screenshot only; move the sliders in the browser")
-    viewer = open_viewer(args.rig, anim=args.anim, take=args.take, keys=args.keys, prim=args.prim, host=args.host,
-                         port=args.port, force=args.force)
+    viewer = open_viewer(args.rig, anim=args.anim, take=args.take, keys=args.keys, compare=args.compare,
+                         prim=args.prim, host=args.host, port=args.port, force=args.force)
     print(f"usdjaw view: {viewer.url} (Ctrl-C to stop)", flush=True)
     try:
         while True:

@@ -44,8 +44,8 @@ def _viewer_imports():
 
 
 def open_viewer(rig_path: Path, *, anim: Path | None = None, take: Path | None = None, keys: Path | None = None,
-                prim: str | None = None, host: str = "127.0.0.1", port: int = 8080, force: bool = False,
-                prepare: bool = True):
+                compare: Path | None = None, prim: str | None = None, host: str = "127.0.0.1", port: int = 8080,
+                force: bool = False, prepare: bool = True):
     """Start a viewer of the rig in ``rig_path``; returns the running :class:`~usdjaw.view.app.JawViewer`.
 
     Parameters
@@ -58,6 +58,8 @@ def open_viewer(rig_path: Path, *, anim: Path | None = None, take: Path | None =
         Ground-truth take ``.npz`` of the rig's subject: timeline and error heat map.
     keys : Path, optional
         Where "set key" writes slider curves (``.usda``).
+    compare : Path, optional
+        ``fit.json`` (or its folder) of a traditional rig fitted on the same corpus, drawn beside.
     prim : str, optional
     host, port : where to serve (port 0: any free port)
     force : bool
@@ -82,10 +84,15 @@ def open_viewer(rig_path: Path, *, anim: Path | None = None, take: Path | None =
         played = takes.load_animation(anim, scene)
     elif take is not None:
         played = takes.load_truth_take(take, scene)
+    traditional = None
+    if compare is not None:
+        from usdjaw.view.compare import load_traditional
+
+        traditional = load_traditional(compare, scene)
     writer = None
     if keys is not None:
         writer = key_module.KeyWriter(keys, rig_path, scene.prim_path, fps=played.fps if played else 24.0, force=force)
-    return app.JawViewer(scene, played, writer, host=host, port=port, prepare=prepare)
+    return app.JawViewer(scene, played, writer, host=host, port=port, compare=traditional, prepare=prepare)
 
 
 def screenshot_file(rig_path: Path, output: Path, *, sliders: np.ndarray | None = None, prim: str | None = None,

@@ -8,6 +8,7 @@ Modules:
   it (numpy only; the server and the benchmark drive it the same way).
 - ``takes``: takes to play: a baked SkelAnimation layer or a ground-truth
   take ``.npz``, with the per-vertex error of the rig against it.
+- ``compare``: a traditional rig's fit, posed for the same chin point.
 - ``keys``: "set key": the keys as slider curves in a layer over the rig,
   which ``usdjaw bake --from-controls`` bakes.
 - ``camera``: the viewer's camera and the projection of scene points to

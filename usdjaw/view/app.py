@@ -15,6 +15,7 @@ import numpy as np
 
 from usdjaw.errors import InputError
 from usdjaw.view.camera import SCENE_PER_MM, side_view
+from usdjaw.view.compare import TraditionalRig
 from usdjaw.view.keys import KeyWriter
 from usdjaw.view.scene import RigScene, blue_to_red
 from usdjaw.view.state import JawState, PoseState, pose_quaternion
@@ -27,6 +28,7 @@ _MANDIBLE_COLOR = (240, 200, 150)
 _CURVE_COLOR = (60, 110, 255)
 _CENTER_COLOR = (30, 200, 80)
 _PROJECTED_COLOR = (230, 40, 40)
+_COMPARE_COLOR = (70, 120, 255)
 #: Length of the chin handle's arrows: 20 mm, about the envelope's depth, so they reach past it.
 HANDLE_MM = 20.0
 #: Largest error of the heat map's colour bar, mm: errors at or beyond it are red.
@@ -72,13 +74,16 @@ class JawViewer:
     host : str
     port : int
         0 picks a free port.
+    compare : TraditionalRig, optional
+        A traditional rig drawn as a second (blue, translucent) mandible, driven by the same chin point.
     prepare : bool
         Build the envelope's inside/outside grid on a background thread (18 s on a loaded 2-core
         machine), so that chin queries get faster once it is there. The poses are the same without it.
     """
 
     def __init__(self, scene: RigScene, take: Take | None = None, keys: KeyWriter | None = None,
-                 host: str = "127.0.0.1", port: int = 8080, prepare: bool = True) -> None:
+                 host: str = "127.0.0.1", port: int = 8080, compare: TraditionalRig | None = None,
+                 prepare: bool = True) -> None:
         import viser
 
         if port == 0:
@@ -87,6 +92,8 @@ class JawViewer:
         self.scene = scene
         self.take = take
         self.keys = keys
+        self.compare = compare
+        self.compare_pose: np.ndarray | None = None
         self.jaw = JawState(scene.rig)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         if self.server.get_port() != port:  # another process took the port between the check and the bind
@@ -139,6 +146,11 @@ class JawViewer:
             self.mandible_node = api.add_mesh_simple("/jaw/mandible", _mm(s.mandible.vertices), s.mandible.faces,
                                                      color=_MANDIBLE_COLOR)
         self.heat_node = None
+        self.compare_node = None
+        if self.compare is not None and s.mandible is not None:
+            self.compare_node = api.add_frame("/compare", show_axes=False)
+            api.add_mesh_simple("/compare/mandible", _mm(s.mandible.vertices), s.mandible.faces, color=_COMPARE_COLOR,
+                                opacity=0.5)
         colors = blue_to_red(s.surface_measure) if s.surface_measure is not None else None
         self.surface_node = self._colored_mesh("/envelope/surface", s.surface.vertices, s.surface.faces, colors,
                                                (120, 150, 255), opacity=0.45)
@@ -182,11 +194,22 @@ class JawViewer:
         for slider in self.sliders:
             slider.on_update(self._on_slider)
         self.status = gui.add_markdown("")
+        self.compare_status = gui.add_markdown("")
+        if self.compare_node is not None:
+            self.show_compare = gui.add_checkbox(f"{self.compare.rig} rig (blue)", initial_value=True)
+            self.show_compare.on_update(lambda _: setattr(self.compare_node, "visible", self.show_compare.value))
         self.envelope_mode = gui.add_dropdown("envelope", ("surface", "curves", "off"), initial_value="surface")
         self.envelope_mode.on_update(lambda _: self._show_envelope())
         self.show_centers = gui.add_checkbox("RBF centres", initial_value=True)
         self.show_centers.on_update(lambda _: setattr(self.centers_node, "visible", self.show_centers.value))
         self.legend = gui.add_markdown(self._legend())
+        if self.take is not None and self.take.truth is not None:
+            # The heat map's colour bar: the ramp of scene.blue_to_red, 0 to HEAT_TOP_MM.
+            gui.add_html(
+                '<div style="padding:0 0.75em"><div style="height:0.6em;background:linear-gradient(to right,'
+                'rgb(0,51,255),rgb(255,51,0))"></div><div style="display:flex;justify-content:space-between;'
+                f'font-size:0.8em"><span>0 mm</span><span>{HEAT_TOP_MM / 2:g}</span><span>{HEAT_TOP_MM:g} mm'
+                '</span></div></div>')
         times = self.take.times if self.take is not None else np.array([0.0, 100.0])
         self.timeline = gui.add_slider("frame", min=float(times[0]), max=float(times[-1]), step=1.0,
                                        initial_value=float(times[0]))
@@ -326,11 +349,25 @@ class JawViewer:
             if projected:
                 self.projected_node.position = _mm(state.chin)
             self._show_heat(state)
+        self._show_compare(state)
         where = "projected onto the envelope" if projected else "inside the envelope"
         frame = "" if state.frame is None else f"  \nframe {state.frame:g} (time code {state.frame:g}, " \
             f"{state.frame / self.take.fps:.2f} s)"
         self.status.content = (f"chin ({state.chin[0]:.2f}, {state.chin[1]:.2f}, {state.chin[2]:.2f}) mm, {where}  \n"
                                f"sliders {state.sliders[0]:.3f}, {state.sliders[1]:.3f}, {state.sliders[2]:.3f}{frame}")
+
+    def _show_compare(self, state: PoseState) -> None:
+        if self.compare is None:
+            return
+        pose, miss = self.compare.pose_for_chin(state.chin)
+        self.compare_pose = pose
+        text = f"{self.compare.rig} rig: chin missed by {miss:.3f} mm"
+        if self.compare_node is not None:
+            wxyz, t = pose_quaternion(pose)
+            self.compare_node.wxyz, self.compare_node.position = wxyz, _mm(t)
+            gap = self.compare.difference_mm(pose, state.pose, self.scene.mandible.vertices)
+            text += f"; mandibles up to {gap:.2f} mm apart"
+        self.compare_status.content = text
 
     def _show_heat(self, state: PoseState) -> None:
         take, mandible = self.take, self.scene.mandible
