@@ -7,8 +7,8 @@ mandible has 5,574 vertices, its skull 12,200) and starts a
 
 - per slider event: the viewer's callback for a slider change, from the
   values to the pose shown (rig query, quaternion, scene and GUI updates);
-- per drag event: the callback for a moved chin handle, half the points
-  inside the envelope and half up to 15 mm outside (projected);
+- per drag event: the callback for a moved chin handle, for points inside
+  the envelope and for points 2 to 10 mm outside it (projected);
 - a played take: every frame of the held-out take through the same path
   the play button uses (without its wait for the take's frame rate), with
   and without the per-vertex error heat map;
@@ -75,8 +75,12 @@ def main(argv=None) -> int:
                   f"take {len(viewer.take.times)} frames, {args.events} events each")
             sliders = rng.random((args.events, 3))
             inner = rig.chin_from_sliders(rng.uniform(0.1, 0.9, (args.events, 3)))
-            chins = inner + np.where(np.arange(args.events)[:, None] % 2 == 1,
-                                     rng.normal(size=(args.events, 3)) * 8.0, 0.0)
+            # Drags outside: 2 to 10 mm off an inside point in a random direction, most of them outside.
+            away = rng.normal(size=(args.events, 3))
+            away *= rng.uniform(2.0, 10.0, (args.events, 1)) / np.linalg.norm(away, axis=1, keepdims=True)
+            outer = inner + away
+            outside = ~rig.envelope.contains(outer)
+            outer = outer[outside]
 
             def slider_event(values):
                 for slider, v in zip(viewer.sliders, values.tolist()):
@@ -92,16 +96,17 @@ def main(argv=None) -> int:
                     start = time.perf_counter()
                     rig.prepare_direct_manipulation()
                     print(f"grid built in {time.perf_counter() - start:.1f} s")
-                rig.pose_from_chin(chins[:2])  # warm the lazy tables
+                rig.pose_from_chin(outer[:2])  # warm the lazy tables
                 q_s = _times(lambda v: rig.pose_from_sliders(v), sliders)
-                q_c = _times(lambda p: rig.pose_from_chin(p), chins)
                 e_s = _times(slider_event, sliders)
-                e_c = _times(drag_event, chins)
                 print(label)
                 print(_row("rig.pose_from_sliders, one point", q_s))
                 print(_row("slider event (server)", e_s, q_s))
-                print(_row("rig.pose_from_chin, one point", q_c))
-                print(_row("chin drag event (server)", e_c, q_c))
+                for where, chins in (("inside", inner), (f"outside ({len(outer)} points)", outer)):
+                    q_c = _times(lambda p: rig.pose_from_chin(p), chins)
+                    e_c = _times(drag_event, chins)
+                    print(_row(f"rig.pose_from_chin, {where}", q_c))
+                    print(_row(f"chin drag event, {where}", e_c, q_c))
             frames = viewer.take.times
             for heat in (False, True):
                 viewer.heat.value = heat
