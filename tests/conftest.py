@@ -40,6 +40,7 @@ SLOW_TESTS = {
     "tests/test_rig_speed_paths.py::test_the_grid_is_built_only_after_many_queries": "4.4 s",
     "tests/test_validate.py::test_validate_command": "4 s",
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
+    "tests/test_view.py::test_a_traditional_rig_is_driven_by_the_same_chin_point": "two 3-DOF fits, 47 s at load 12",
 }
 
 

@@ -77,7 +77,8 @@ def open_viewer(rig_path: Path, *, anim: Path | None = None, take: Path | None =
         raise InputError("give --anim or --take, not both")
     if keys is not None:
         check_outputs([keys], True, inputs=[rig_path, anim, take], suffixes=USD_SUFFIXES)
-    app.check_port(host, port) if port else None  # before the reading, which takes a few seconds
+    if port:
+        app.check_port(host, port)  # before the reading, which takes a few seconds
     scene = scene_module.load_scene(rig_path, prim)
     played = None
     if anim is not None:
