@@ -127,10 +127,13 @@ class JawViewer:
         return self.jaw.current
 
     def close(self) -> None:
+        """Stop playing and computing, then the server (so nothing is sent to a stopped server)."""
         self._closed.set()
+        self._playing.clear()
         with self._wake:
             self._wake.notify()
-        self._playing.clear()
+        for thread in (self._worker, self._player):
+            thread.join(timeout=5.0)
         self.server.stop()
 
     # -- scene ---------------------------------------------------------------------------------
