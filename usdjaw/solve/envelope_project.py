@@ -69,8 +69,8 @@ def closest(
         tree, samples = table
         columns = tree.query(q[far], k=RETRIES)[1].T  # (RETRIES, F)
         # All restarts in one batch: the rows are independent, so this is the sequential search with one
-        # pass of Python overhead instead of RETRIES. For a single dragged point 8 mm outside it cut the
-        # projection from 25 to 6 ms (usdjaw view's chin handle, benchmarks/view.py).
+        # pass of Python overhead instead of RETRIES. For single points 2-10 mm outside (usdjaw view's chin
+        # handle) closest() went from 353 to 239 ms median on a 2-core machine at load 7, same results.
         s, p = _closest_from(volume, np.tile(q[far], (len(columns), 1)), samples[columns.reshape(-1)])
         s, p = s.reshape(len(columns), len(far), 3), p.reshape(len(columns), len(far), 3)
         for k in range(len(columns)):  # in order, strictly better only: the same winner as one start at a time
