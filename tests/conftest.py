@@ -50,6 +50,7 @@ SLOW_TESTS = {
     "tests/test_robust_fit.py::test_one_far_point_neither_fails_nor_inflates_the_envelope": "20 s",
     "tests/test_synthetic_realism.py::test_synth_flags": "10 s (two synth subprocesses)",
     "tests/test_fidelity.py": "about a minute a subject (9000 frames, realism on and off)",
+    "tests/test_view.py::test_a_traditional_rig_is_driven_by_the_same_chin_point": "two 3-DOF fits, 47 s at load 12",
 }
 
 
