@@ -11,7 +11,9 @@ Renders ``--frames`` frames of the synthetic subject (frame 0 neutral), then
   comparison, in the whole images (``TrackOptions(roi=False)``); how many views
   each way was used, and how far apart the two runs' cube poses are;
 * the whole pipeline (image reading included) in one process and over a
-  ``--workers`` process pool, wall clock per frame; the pool
+  ``--workers`` process pool, wall clock per frame, and in frames per second in
+  one process, on a warm process pool and on a warm Dask LocalCluster of as many
+  workers (``usdjaw[dask]``; issue 17: within 10 % of the pool); the pool
   shares out chunks of ``TrackOptions.chunk_frames`` (12) frames, so it needs
   at least 12 frames per worker to keep them all busy;
 * cube pose and jaw vertex errors against the ground truth.
@@ -110,6 +112,7 @@ def main() -> None:
         t = time.perf_counter()
         result = track(paths["images"], renderer.cameras, renderer.layout, 0, workers=args.workers)
         t_pool = (time.perf_counter() - t) / args.frames
+        rates = executor_rates(paths["images"], renderer, args.workers, args.frames)
 
         print("\nper frame (8 images), seconds:")
         print(f"  reading the 8 PNGs (decoding only)        {t_read:7.3f}")
@@ -140,6 +143,20 @@ def main() -> None:
               f"{args.workers}-worker wall clock {t_pool:.3f} s per frame "
               f"({'met' if t_pool <= 0.5 else 'not met'} <= 0.5 s)")
 
+        print(f"\nframes per second, whole pipeline ({args.frames} frames, chunks of "
+              f"{TrackOptions().chunk_frames}; pool and cluster already started, each run builds its trackers):")
+        print(f"  1 process                                 {rates['serial']:7.2f}")
+        print(f"  process pool, {args.workers} workers                  {rates['pool']:7.2f}  "
+              f"({rates['pool'] / rates['serial']:.2f}x 1 process)")
+        if "dask" in rates:
+            ratio = rates["dask"] / rates["pool"]
+            print(f"  Dask LocalCluster, {args.workers} workers             {rates['dask']:7.2f}  "
+                  f"({ratio:.2f}x the pool; cluster start-up {rates['dask_start']:.1f} s, not counted)")
+            print(f"  issue 17 target: Dask within 10 % of the pool at equal workers -> "
+                  f"{'met' if ratio >= 0.9 else 'not met'} ({100 * (ratio - 1):+.1f} %)")
+        else:
+            print(f"  Dask LocalCluster: not measured ({rates['dask_skipped']})")
+
         truth = np.load(paths["truth"])
         print("\ncube pose error, mean / max over frames:")
         for i, cube in enumerate(renderer.layout.cubes):
@@ -169,6 +186,42 @@ def main() -> None:
             for name, e in compare_cameras(cal.cameras, renderer.cameras).items():
                 print(f"  {name:<10} RMS {cal.rms[name]:.4f} px  centre {e['center_mm']:.4f} mm  "
                       f"rotation {e['rotation_deg']:.5f} deg")
+
+
+def executor_rates(images, renderer, workers: int, frames: int) -> dict:
+    """Frames per second of ``track`` in this process, on a warm process pool and on a warm Dask LocalCluster.
+
+    The pool (the same spawned processes and initializer as ``track(workers=N)``) and the cluster are started
+    before the clock and warmed by one run, so both figures compare the executors, not their start-up.
+    """
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from usdjaw.capture.track import track
+    from usdjaw.capture.track.runner import init_pool_worker
+
+    def rate(**how) -> float:
+        t = time.perf_counter()
+        track(images, renderer.cameras, renderer.layout, 0, **how)
+        return frames / (time.perf_counter() - t)
+
+    out = {"serial": rate(workers=1)}
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=init_pool_worker,
+                             initargs=(os.getpid(),)) as pool:
+        rate(executor=pool)  # warm: workers started, modules imported
+        out["pool"] = rate(executor=pool)
+    try:
+        from usdjaw.capture.track.dask_runner import dask_executor
+
+        t = time.perf_counter()
+        with dask_executor(workers=workers) as executor:
+            out["dask_start"] = time.perf_counter() - t
+            rate(executor=executor)
+            out["dask"] = rate(executor=executor)
+    except Exception as exc:  # dask.distributed not installed: the other figures still stand
+        out["dask_skipped"] = str(exc)
+    return out
 
 
 if __name__ == "__main__":

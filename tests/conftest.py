@@ -40,6 +40,8 @@ SLOW_TESTS = {
     "tests/test_rig_speed_paths.py::test_the_grid_is_built_only_after_many_queries": "4.4 s",
     "tests/test_validate.py::test_validate_command": "4 s",
     "tests/test_report.py::test_report_in_process_and_subprocess": "3.7 s",
+    "tests/test_capture_dask.py": "LocalCluster start-up and seven tracked takes, 40 s",
+    "tests/test_capture_cubes_as_built.py": "a session of cubes as built rendered and tracked twice, 25 s",
 }
 
 

@@ -55,6 +55,22 @@ def cube(change):
     return edit_json("cubes.json", change)
 
 
+def _corners(face: str) -> list:
+    """The built-in convention's tag corners on a face of the rendered session's 10 mm cubes (8 mm tags)."""
+    from usdjaw.capture.rig_layout import face_corners
+
+    return face_corners(face, 10.0, 8.0).tolist()
+
+
+def corners(i: int, face: str, change):
+    """Cube ``i``'s ``face`` given with explicit corners (the convention's), then ``change``d (a list of 4 lists)."""
+    def edit(d):
+        q = _corners(face)
+        change(q)
+        d["cubes"][i]["faces"][face] = {"tag": d["cubes"][i]["faces"][face], "corners_mm": q}
+    return cube(edit)
+
+
 def board(key, value):
     return edit_json("board.json", lambda d: d.__setitem__(key, value))
 
@@ -148,6 +164,22 @@ CASES = [
     Case("track/cubes-pose-non-rigid", TRACK + OUT,
          cube(lambda d: d["cubes"][0]["pose_in_bone"][0].__setitem__(0, 3.0)),
          message=r"cubes\.json.*skull_left.*pose_in_bone"),
+    # -- track: cubes as built (a face's tag corners, a cube's own size)
+    Case("track/cubes-corners-not-planar", TRACK + OUT, corners(0, "+z", lambda q: q[2].__setitem__(2, q[2][2] + 0.3)),
+         message=r"cubes\.json: cube skull_left: face \+z: corners_mm are not planar"),
+    Case("track/cubes-corners-not-square", TRACK + OUT, corners(0, "+z", lambda q: q[2].__setitem__(0, q[2][0] + 0.4)),
+         message=r"cubes\.json: cube skull_left: face \+z: corners_mm are not a square"),
+    Case("track/cubes-corners-wrong-shape", TRACK + OUT, corners(0, "+z", lambda q: q.pop()),
+         message=r"cubes\.json: cube skull_left: face \+z: corners_mm must be 4x3 numbers, got 3x3"),
+    Case("track/cubes-corners-mirrored", TRACK + OUT, corners(0, "+z", lambda q: q.reverse()),
+         message=r"cubes\.json: cube skull_left: face \+z: corners_mm go the wrong way round"),
+    Case("track/cubes-corners-duplicate-tag", TRACK + OUT,
+         cube(lambda d: d["cubes"][3]["faces"].__setitem__("-x", {"tag": 4, "corners_mm": _corners("-x")})),
+         message=r"cubes\.json: tag id is used twice: 4 on cube skull_left face \+z and cube jaw_right face -x"),
+    Case("track/cubes-size-negative", TRACK + OUT, cube(lambda d: d["cubes"][2].__setitem__("size_mm", -10)),
+         message=r"cubes\.json: cube jaw_left: size_mm must be > 0"),
+    Case("track/cubes-corners-turned-reported", TRACK + OUT, corners(0, "+z", lambda q: q.extend([q.pop(0), q.pop(0)])),
+         code=0, new=OK_NEW, message=r"warning: cube skull_left face \+z \(tag 4\).*turned by 180 deg"),
     Case("track/cubes-dictionary-unknown", TRACK + OUT, cube(lambda d: d.__setitem__("dictionary", "DetectorParameters")),
          message=r"cubes\.json.*dictionary"),
     # -- track: images

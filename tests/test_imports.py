@@ -84,3 +84,18 @@ def test_usd_imported_before_usdjaw_still_registers_if_no_stage_exists():
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "True"
+
+
+def test_tracking_loads_dask_only_when_asked():
+    """The tracker, its chunk folder, the capture command and even the Dask glue module load no distributed."""
+    code = textwrap.dedent(
+        """
+        import usdjaw.capture.track, usdjaw.capture.track.chunks, usdjaw.capture.track.dask_runner, usdjaw.cli.capture
+        import usdjaw.cli.main
+        print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("distributed", "dask"))))
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", "import json, sys\n" + code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout.strip().splitlines()[-1]) == []

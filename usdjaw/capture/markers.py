@@ -16,11 +16,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from usdjaw.capture.rig_layout import CubeLayout, _read_json, aruco_dictionary, json_number
+from usdjaw.capture.rig_layout import CubeLayout, _read_json, aruco_dictionary, face_frame, json_number
 from usdjaw.errors import CaptureError
 from usdjaw.io.atomic import atomic_outputs
 
-__all__ = ["BLACK", "TEXTURE_PPM", "WHITE", "BoardSpec", "face_texture", "load_board", "save_board"]
+__all__ = ["BLACK", "TEXTURE_PPM", "WHITE", "BoardSpec", "face_texture", "load_board", "save_board", "texture_ppm"]
 
 #: Texture resolutions (pixels per mm) kept per face; the renderer uses the
 #: coarsest one still finer than the supersampled image, so minification
@@ -31,14 +31,22 @@ BLACK, WHITE = 25.0, 225.0
 
 
 def face_texture(layout: CubeLayout, tag_id: int, ppm: float) -> np.ndarray:
-    """A cube face: the ArUco tag (``cv2.aruco.generateImageMarker``) centered in white.
+    """A cube face as printed: white, with the ArUco tag (``cv2.aruco.generateImageMarker``) where it is glued.
+
+    The tag sits where ``layout.tag_frame`` puts it (the cube JSON's corners,
+    else centered and upright). A tag whose corners fall on texel corners
+    with its edges along the texture's axes (the built-in convention, and
+    tags turned by quarter turns) is copied texel for texel; any other is
+    drawn from its cells with 4 x 4 samples per texel.
 
     Parameters
     ----------
     layout : CubeLayout
     tag_id : int
     ppm : float
-        Texture pixels per mm.
+        Texture pixels per mm, nominal: the texture has ``round(size * ppm)``
+        texels across a face of edge ``size``, so its exact resolution is
+        ``texture_ppm(texture, size)``.
 
     Returns
     -------
@@ -46,16 +54,42 @@ def face_texture(layout: CubeLayout, tag_id: int, ppm: float) -> np.ndarray:
         Pixel ``(x, y)`` covers face coordinates ``[x, x+1] / ppm`` from the
         face's top-left corner (``u`` right, ``v`` down).
     """
+    index, face = layout.tag_index()[int(tag_id)]
+    cube = layout.cubes[index]
+    size = layout.size_of(cube)
+    n = int(round(size * ppm))
+    scale = n / size
+    c, u, v = face_frame(face, size)
+    tag = layout.tag_frame(cube, face)
+    origin = c - 0.5 * size * (u + v)
+    q = np.stack([(tag.corners - origin) @ u, (tag.corners - origin) @ v], 1) * scale  # texels, TL TR BR BL
+    right, down = q[1] - q[0], q[3] - q[0]
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.dictionary))
-    n = int(round(layout.cube_size_mm * ppm))
-    side = int(round(layout.tag_size_mm * ppm))
-    if (n - side) % 2:
-        raise CaptureError(f"face texture at {ppm} px/mm: tag and face sizes must differ by an even pixel count")
-    tag = dictionary.generateImageMarker(int(tag_id), side, borderBits=1)
-    tex = np.ones((n, n), np.float32)
-    o = (n - side) // 2
-    tex[o : o + side, o : o + side] = tag.astype(np.float32) / 255.0
-    return tex
+    aligned = (np.abs(q - np.rint(q)).max() < 1e-6 and min(np.abs(right).min(), np.abs(down).min()) < 1e-6)
+    if aligned:
+        side, samples = int(round(np.abs(right).max())), 1
+    else:
+        side, samples = dictionary.markerSize + 2, 4
+    cells = dictionary.generateImageMarker(int(tag_id), side, borderBits=1).astype(np.float32) / 255.0
+    # Each texel's samples in the tag's own coordinates (0..1 along its rows and columns).
+    offsets = (np.arange(samples) + 0.5) / samples
+    grid = np.arange(n)[:, None] + offsets[None, :]
+    y, x = (g.reshape(-1) for g in np.meshgrid(grid.reshape(-1), grid.reshape(-1), indexing="ij"))
+    rel = np.stack([x, y], 1) - q[0]
+    a = rel @ (right / (right @ right))
+    b = rel @ (down / (down @ down))
+    inside = (a >= 0) & (a < 1) & (b >= 0) & (b < 1)
+    values = np.ones(len(a), np.float32)
+    col = np.minimum((a[inside] * side).astype(int), side - 1)
+    row = np.minimum((b[inside] * side).astype(int), side - 1)
+    values[inside] = cells[row, col]
+    tex = values.reshape(n, samples, n, samples).mean(axis=(1, 3), dtype=np.float32)
+    return tex.astype(np.float32)
+
+
+def texture_ppm(texture: np.ndarray, size: float) -> float:
+    """The exact texels per mm of a :func:`face_texture` of a face of edge ``size`` mm."""
+    return texture.shape[1] / float(size)
 
 
 @dataclass

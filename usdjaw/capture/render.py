@@ -7,7 +7,9 @@ Every visible planar face (a cube face with its real ArUco bitmap and white
 border, or a calibration board) is drawn by inverse-warping its texture with
 the face-to-image homography (``cv2.warpPerspective``) into a supersampled
 image; back faces are culled and faces are painted far to near, so cubes hide
-each other. The image is then box-filtered down (anti-aliasing), distorted
+each other. Each cube has its own size and each tag sits where the cube
+layout puts it (``CubeLayout.size_of``, ``tag_frame``: the cube JSON's
+corners, else the built-in convention), so cubes glued any way can be drawn. The image is then box-filtered down (anti-aliasing), distorted
 with the camera's lens model, defocused, vignetted and given sensor noise.
 This is the capture tests' ground truth (docs/design-notes.md#synthetic-renderer).
 """
@@ -252,9 +254,9 @@ class Renderer:
         """The textured faces of all cubes at world poses ``cube_poses`` (C, 4, 4)."""
         if self.layout is None:
             raise CaptureError("Renderer: render_cubes needs a cube layout")
-        s = self.layout.cube_size_mm
         planes = []
         for cube, pose in zip(self.layout.cubes, cube_poses):
+            s = self.layout.size_of(cube)  # each tag sits on its face's texture where the cube JSON puts it
             R, t = pose[:3, :3], pose[:3, 3]
             for face in FACE_NAMES:
                 c, u, v = face_frame(face, s)

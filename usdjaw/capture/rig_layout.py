@@ -27,6 +27,7 @@ __all__ = [
     "Camera",
     "CubeLayout",
     "Cube",
+    "TagFrame",
     "look_at_camera",
     "default_rig",
     "default_cubes",
@@ -114,12 +115,44 @@ class Cube:
         face-scan registration would give it. Only the renderer needs it; the
         tracker uses the skull cubes' one, when present, to express the
         world in skull space.
+    size_mm : float, optional
+        This cube's edge, mm; None for the layout's ``cube_size_mm``.
+    tag_corners : dict of str -> ndarray, shape (4, 3)
+        Faces whose tag is not glued by the built-in convention: the tag's
+        corners in the cube frame, mm, OpenCV order (top-left, top-right,
+        bottom-right, bottom-left as the printed tag reads from outside).
+        Faces not listed carry a centered tag of ``tag_size_mm`` upright in
+        :func:`face_frame`'s axes.
     """
 
     name: str
     bone: str
     faces: dict[str, int]
     pose_in_bone: np.ndarray | None = None
+    size_mm: float | None = None
+    tag_corners: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class TagFrame:
+    """Where a tag sits on its cube, cube frame, mm.
+
+    Attributes
+    ----------
+    corners : ndarray, shape (4, 3)
+        OpenCV order.
+    center : ndarray, shape (3,)
+    u, v : ndarray, shape (3,)
+        Unit vectors along the printed tag's rows (right) and columns (down).
+    edge : float
+        The black tag's edge.
+    """
+
+    corners: np.ndarray
+    center: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    edge: float
 
 
 @dataclass
@@ -132,6 +165,8 @@ class CubeLayout:
         A ``cv2.aruco`` predefined dictionary name, e.g. ``"DICT_4X4_50"``.
     cube_size_mm, tag_size_mm : float
         Cube edge and black tag edge; the rest of each face is white border.
+        A cube's own ``size_mm`` and a face's ``tag_corners`` take precedence
+        (:meth:`size_of`, :meth:`tag_frame`).
     cubes : list of Cube
     """
 
@@ -144,10 +179,35 @@ class CubeLayout:
         """ArUco id -> (cube index, face name)."""
         return {tag: (i, face) for i, cube in enumerate(self.cubes) for face, tag in cube.faces.items()}
 
+    def size_of(self, cube: Cube) -> float:
+        """A cube's edge, mm: its own ``size_mm``, else the layout's ``cube_size_mm``."""
+        return float(self.cube_size_mm if cube.size_mm is None else cube.size_mm)
+
+    def tag_frame(self, cube: Cube, face: str) -> TagFrame:
+        """The tag on ``face`` of ``cube``: as the cube JSON gives it, else by the built-in convention."""
+        size = self.size_of(cube)
+        c, u, v = face_frame(face, size)
+        if face not in cube.tag_corners:
+            return TagFrame(face_corners(face, size, self.tag_size_mm), c, u, v, float(self.tag_size_mm))
+        q = np.asarray(cube.tag_corners[face], float)
+        right = (q[1] - q[0]) + (q[2] - q[3])
+        down = (q[3] - q[0]) + (q[2] - q[1])
+        right /= np.linalg.norm(right)
+        down -= (down @ right) * right
+        down /= np.linalg.norm(down)
+        edge = float(np.mean(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)))
+        return TagFrame(q, q.mean(0), right, down, edge)
+
     def to_json(self) -> dict:
         cubes = []
         for c in self.cubes:
-            item = {"name": c.name, "bone": c.bone, "faces": {k: int(v) for k, v in c.faces.items()}}
+            faces = {}
+            for k, tag in c.faces.items():
+                faces[k] = int(tag) if k not in c.tag_corners else {
+                    "tag": int(tag), "corners_mm": np.asarray(c.tag_corners[k], float).tolist()}
+            item = {"name": c.name, "bone": c.bone, "faces": faces}
+            if c.size_mm is not None:
+                item["size_mm"] = float(c.size_mm)
             if c.pose_in_bone is not None:
                 item["pose_in_bone"] = np.asarray(c.pose_in_bone, float).tolist()
             cubes.append(item)
@@ -423,80 +483,15 @@ def load_cameras(path: os.PathLike | str) -> list[Camera]:
 
 
 def save_cubes(path: os.PathLike | str, layout: CubeLayout, force: bool = False) -> Path:
-    """Write a marker-cube JSON (docs/file-formats.md#marker-cubes-json), atomically."""
-    return _write_json(path, layout.to_json(), force)
+    """Write a marker-cube JSON: :func:`usdjaw.capture.cube_json.save_cubes` (kept here for existing imports)."""
+    from usdjaw.capture.cube_json import save_cubes as save
 
-
-def _cube(path: Path, i: int, item, n_tags: int) -> Cube:
-    if not isinstance(item, dict):
-        raise CaptureError(f"{path}: cube #{i} must be a JSON object with name, bone, faces; {_FORMAT}")
-    name = item.get("name")
-    if not isinstance(name, str) or not name.strip():
-        raise CaptureError(f"{path}: cube #{i}: name must be a non-empty string, got {json.dumps(name)[:40]}")
-    bone = item.get("bone")
-    if bone not in ("skull", "jaw"):
-        raise CaptureError(f"{path}: cube {name}: bone must be 'skull' or 'jaw', got {json.dumps(bone)[:40]}")
-    faces = item.get("faces")
-    if not isinstance(faces, dict) or not faces:
-        raise CaptureError(f"{path}: cube {name}: faces must be an object of face -> tag id, faces among "
-                           f"{', '.join(FACE_NAMES)}")
-    out = {}
-    for face, tag in faces.items():
-        if face not in FACE_NAMES:
-            raise CaptureError(f"{path}: cube {name}: unknown face {face!r}; faces are {', '.join(FACE_NAMES)}")
-        tag = json_number(tag, f"{path}: cube {name}: face {face}: tag id", integer=True)
-        if not 0 <= tag < n_tags:
-            raise CaptureError(f"{path}: cube {name}: face {face}: tag id {tag} is not in the dictionary "
-                               f"(ids 0..{n_tags - 1}); use a printed tag's id, or a larger dictionary")
-        out[face] = tag
-    pose = None
-    if item.get("pose_in_bone") is not None:
-        pose = json_array(item["pose_in_bone"], (4, 4), f"{path}: cube {name}: pose_in_bone")
-        problem = _rotation_problem(pose[:3, :3])
-        if problem or np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
-            raise CaptureError(f"{path}: cube {name}: pose_in_bone {problem or 'must end in the row 0 0 0 1'}")
-    return Cube(name, bone, out, pose)
+    return save(path, layout, force)
 
 
 def load_cubes(path: os.PathLike | str) -> CubeLayout:
-    """Read and check a marker-cube JSON (docs/file-formats.md#marker-cubes-json).
+    """Read and check a marker-cube JSON: :func:`usdjaw.capture.cube_json.load_cubes` (kept here for existing
+    imports; the reader and its checks of cubes as built have their own module)."""
+    from usdjaw.capture.cube_json import load_cubes as load
 
-    Raises
-    ------
-    CaptureError
-        Naming the file, the cube, the face or key at fault.
-    """
-    path = Path(path)
-    doc = _read_json(path, "cubes")
-    if not isinstance(doc, dict):
-        raise CaptureError(f"{path}: expected a JSON object with dictionary, cube_size_mm, tag_size_mm, cubes; "
-                           f"{_FORMAT}")
-    missing = [k for k in ("dictionary", "cube_size_mm", "tag_size_mm", "cubes") if k not in doc]
-    if missing:
-        raise CaptureError(f"{path}: missing {', '.join(missing)}; {_FORMAT}")
-    dictionary = aruco_dictionary(doc["dictionary"], f"{path}: dictionary")
-    n_tags = int(dictionary.bytesList.shape[0])
-    cube_size = json_number(doc["cube_size_mm"], f"{path}: cube_size_mm", positive=True)
-    tag_size = json_number(doc["tag_size_mm"], f"{path}: tag_size_mm", positive=True)
-    if tag_size > cube_size:
-        raise CaptureError(f"{path}: tag_size_mm {tag_size:g} is larger than cube_size_mm {cube_size:g}; "
-                           "the tag is printed on a face")
-    if not isinstance(doc["cubes"], list) or not doc["cubes"]:
-        raise CaptureError(f"{path}: cubes must be a non-empty list; {_FORMAT}")
-    layout = CubeLayout(doc["dictionary"], cube_size, tag_size)
-    layout.cubes = [_cube(path, i, item, n_tags) for i, item in enumerate(doc["cubes"])]
-    names = [c.name for c in layout.cubes]
-    if len(set(names)) != len(names):
-        raise CaptureError(f"{path}: cube names repeat ({', '.join(sorted({n for n in names if names.count(n) > 1}))})"
-                           "; give every cube its own name")
-    owner: dict[int, str] = {}
-    for c in layout.cubes:
-        for face, tag in c.faces.items():
-            if tag in owner:
-                raise CaptureError(f"{path}: tag id is used twice: {tag} on {owner[tag]} and cube {c.name} face {face}; "
-                                   "every face needs its own id")
-            owner[tag] = f"cube {c.name} face {face}"
-    for bone in ("skull", "jaw"):
-        if not any(c.bone == bone for c in layout.cubes):
-            raise CaptureError(f"{path}: no cube on the {bone}; tracking needs at least one per bone")
-    return layout
+    return load(path)

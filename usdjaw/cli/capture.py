@@ -1,8 +1,10 @@
-"""``usdjaw capture render|calibrate|track``: synthetic capture sessions, calibration, marker-cube tracking."""
+"""``usdjaw capture render|calibrate|track|assemble``: synthetic sessions, calibration, marker-cube tracking."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -10,7 +12,7 @@ import numpy as np
 
 from usdjaw.cli.common import run_command
 from usdjaw.cli.terminal import terminal_progress
-from usdjaw.errors import CaptureError
+from usdjaw.errors import CaptureError, UsdjawWarning
 
 __all__ = ["build_parser", "main"]
 
@@ -70,9 +72,30 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("-o", "--output", type=Path, required=True, help="corpus .npz to write")
     t.add_argument("--log", type=Path, help="quality CSV (default: <output stem>_quality.csv)")
     t.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    t.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run the chunks of frames on this dask.distributed scheduler's workers (usdjaw[dask])")
+    t.add_argument("--dask-workers", type=int, metavar="N",
+                   help="run the chunks on a local dask.distributed cluster of N worker processes (usdjaw[dask])")
+    t.add_argument("--chunks", type=Path, metavar="DIR",
+                   help="save each chunk's results in DIR as it is done, and resume from those already there "
+                   "(default with --scheduler or --dask-workers: <output stem>.chunks beside the output)")
     t.add_argument("--no-photometric", action="store_true", help="tag corners only (no Eq. 4 refinement)")
     t.add_argument("--force", action="store_true", help="overwrite existing outputs")
     t.add_argument("--quiet", action="store_true")
+
+    a = sub.add_parser(
+        "assemble",
+        help="join a chunk folder into a jaw corpus",
+        description="Join the chunks that usdjaw capture track --chunks (or --scheduler, --dask-workers) saved into "
+        "the corpus and quality log track writes (docs/file-formats.md#chunk-folder). Refuses a folder with "
+        "chunks missing or stale (written for other inputs).",
+    )
+    a.add_argument("chunks", type=Path, help="chunk folder")
+    a.add_argument("--neutral", type=int, required=True, help="frame with the teeth together, all cubes seen")
+    a.add_argument("-o", "--output", type=Path, required=True, help="corpus .npz to write")
+    a.add_argument("--log", type=Path, help="quality CSV (default: <output stem>_quality.csv)")
+    a.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    a.add_argument("--quiet", action="store_true")
     return parser
 
 
@@ -142,23 +165,54 @@ def _track(args: argparse.Namespace) -> int:
     check_track_outputs(args.output, log, args.force, inputs)
     if args.workers < 1:
         raise CaptureError(f"--workers must be >= 1, got {args.workers}")
+    dask = args.scheduler is not None or args.dask_workers is not None
+    if dask and args.workers != 1:
+        raise CaptureError("--workers is the local process pool; with --scheduler or --dask-workers the Dask "
+                           "workers run the chunks: leave --workers out")
+    chunks = args.chunks or (args.output.with_name(f"{args.output.stem}.chunks") if dask else None)
     cameras = load_cameras(args.cameras)
     layout = load_cubes(args.cubes)
     options = TrackOptions(photometric=not args.no_photometric)
-    result = track(args.images, cameras, layout, args.neutral, options=options, workers=args.workers,
-                   progress=terminal_progress(args.quiet))
+    with contextlib.ExitStack() as stack:
+        executor = None
+        if dask:
+            from usdjaw.capture.track.dask_runner import dask_executor
+
+            executor = stack.enter_context(dask_executor(args.scheduler, args.dask_workers))
+        with warnings.catch_warnings():  # the same findings are in result.notes, printed below as warnings
+            warnings.simplefilter("ignore", UsdjawWarning)
+            # (absolute image paths: a Dask worker on another machine or folder reads them as they are)
+            images = args.images.resolve() if dask else args.images
+            result = track(images, cameras, layout, args.neutral, options=options, workers=args.workers,
+                           executor=executor, chunk_dir=chunks, progress=terminal_progress(args.quiet))
     write_track_outputs(result, layout, args.output, log, force=args.force, inputs=inputs)
+    _report(result, args.output, log)
+    return 0
+
+
+def _report(result, output: Path, log: Path) -> None:
     problems = result.notes + sorted({p for r in result.results for p in r.problems})
     for p in problems:
         print(f"warning: {p}")
     for frame, reason in sorted(result.left_out.items()):
         print(f"frame {frame} left out: {reason}")
-    print(f"{len(result.frames)} of {len(result.all_frames)} frames tracked -> {args.output} (log {log})")
+    print(f"{len(result.frames)} of {len(result.all_frames)} frames tracked -> {output} (log {log})")
+
+
+def _assemble(args: argparse.Namespace) -> int:
+    from usdjaw.capture.track.chunks import assemble_chunks
+    from usdjaw.io.tracking_files import check_track_outputs, write_track_outputs
+
+    log = args.log or args.output.with_name(f"{args.output.stem}_quality.csv")
+    check_track_outputs(args.output, log, args.force)
+    result, layout = assemble_chunks(args.chunks, args.neutral)
+    write_track_outputs(result, layout, args.output, log, force=args.force)
+    _report(result, args.output, log)
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     def run(args: argparse.Namespace) -> int:
-        return {"render": _render, "calibrate": _calibrate, "track": _track}[args.command](args)
+        return {"render": _render, "calibrate": _calibrate, "track": _track, "assemble": _assemble}[args.command](args)
 
     return run_command(build_parser, run, argv)

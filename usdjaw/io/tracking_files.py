@@ -45,7 +45,8 @@ def write_track_outputs(result: TrackResult, layout: CubeLayout, corpus_path: os
     The corpus holds the world jaw poses ``poses`` (F, 4, 4), the world
     skull poses ``skull`` (F, 4, 4) and ``times`` (F,) = the frame numbers.
     The log has one row per frame: ``frame, status, reason``, then per cube
-    ``<cube>_tags, <cube>_views, <cube>_rms_px, <cube>_photo_rms``, then
+    ``<cube>_tags, <cube>_views, <cube>_rms_px, <cube>_photo_rms, <cube>_left_out`` (tag
+    sightings whose corners disagreed with the pose), then
     ``problems`` (missing or unreadable images, skipped views).
 
     Parameters
@@ -81,12 +82,13 @@ def write_track_outputs(result: TrackResult, layout: CubeLayout, corpus_path: os
             writer = csv.writer(fh)
             header = ["frame", "status", "reason"]
             for c in layout.cubes:
-                header += [f"{c.name}_tags", f"{c.name}_views", f"{c.name}_rms_px", f"{c.name}_photo_rms"]
+                header += [f"{c.name}_tags", f"{c.name}_views", f"{c.name}_rms_px", f"{c.name}_photo_rms",
+                           f"{c.name}_left_out"]
             writer.writerow(header + ["problems"])
             for r in result.results:
                 status = "left_out" if r.frame in result.left_out else "ok"
                 row = [r.frame, status, result.left_out.get(r.frame, "")]
                 for c in layout.cubes:
                     o = r.cubes[c.name]
-                    row += [o.tags, o.views, f"{o.rms_px:.4f}", f"{o.photo_rms:.3f}"]
+                    row += [o.tags, o.views, f"{o.rms_px:.4f}", f"{o.photo_rms:.3f}", len(getattr(o, "rejected", ()))]
                 writer.writerow(row + ["; ".join(r.problems)])

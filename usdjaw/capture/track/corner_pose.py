@@ -164,6 +164,38 @@ class CornerPoseSolver:
             used = [o for o, b in zip(used, bad) if not b]
         return pose, used, float(np.sqrt(np.mean(err**2)))
 
+    def explain_rejected(self, pose: np.ndarray, rejected: list[TagSighting]) -> list[tuple[int | None, float]]:
+        """Why each tag left out of a cube's pose disagrees with it: turned, or fitting no hypothesis.
+
+        A tag glued turned from what the cube JSON says has its corners where
+        the pose puts another of its corners: its corners fit the pose once
+        listed from another one (a quarter, half or three-quarter turn).
+
+        Parameters
+        ----------
+        pose : ndarray, shape (6,)
+            The cube's pose from the tags kept.
+        rejected : list of TagSighting
+            The tags left out.
+
+        Returns
+        -------
+        list of (turns, error_px)
+            Per tag, the quarter turns (1-3) under which its corners fit within
+            ``TrackOptions.reject_px``, or None when none does, and its worst
+            corner's distance as described, pixels.
+        """
+        out = []
+        for ci, tag, uv in rejected:
+            views = ViewPoints(self.stacked_blocks, np.full(4, ci))
+            local = self.faces.corners[tag]
+            errors = [float(np.linalg.norm(project_with_pose_jacobian(pose, np.roll(local, -k, axis=0), views,
+                                                                      False).uv - uv, axis=1).max())
+                      for k in range(4)]
+            k = int(np.argmin(errors[1:])) + 1
+            out.append((k if errors[k] <= self.options.reject_px else None, errors[0]))
+        return out
+
 
 def _extrinsic(cam: Camera) -> np.ndarray:
     """World-to-camera 4x4 of ``cam``."""

@@ -67,8 +67,9 @@ class TagDetector:
         self._raw_detector = cv2.aruco.ArucoDetector(dictionary, raw)
         self._params = params
         self._modules = 4.0 * (dictionary.markerSize + 2 * params.markerBorderBits)
-        h = 0.5 * layout.cube_size_mm
-        self._cube_box = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)])
+        # Each cube's corners in its frame (cubes may differ in size).
+        self._cube_boxes = [np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)])
+                            for h in (0.5 * layout.size_of(c) for c in layout.cubes)]
         self._previous: dict[str, np.ndarray] = {}
         # Tags each camera saw in the previous frame (None: no previous frame).
         self._seen: dict[int, set[int]] | None = None
@@ -148,7 +149,7 @@ class TagDetector:
         cubes, regions = {}, []
         for k, cube in enumerate(self.layout.cubes):
             T = matrix_from_block(self._previous[cube.name])
-            world = self._cube_box @ T[:3, :3].T + T[:3, 3]
+            world = self._cube_boxes[k] @ T[:3, :3].T + T[:3, 3]
             if np.any(world @ cam.R[2] + cam.t[2] <= 1.0):
                 continue  # (partly) behind the camera
             uv = project_with_point_jacobian(world, self.blocks[ci]) + (shift or {}).get(k, 0.0)

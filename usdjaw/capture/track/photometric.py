@@ -24,7 +24,7 @@ from usdjaw.capture.geometry import (
     project_with_pose_jacobian,
     robustify,
 )
-from usdjaw.capture.markers import BLACK, TEXTURE_PPM, WHITE
+from usdjaw.capture.markers import BLACK, TEXTURE_PPM, WHITE, texture_ppm
 from usdjaw.capture.rig_layout import Camera
 from usdjaw.capture.track.blur import bilinear, blurred_colors
 from usdjaw.capture.track.corner_pose import solve_cube_pose
@@ -151,7 +151,9 @@ class ExpectedColors:
         sigma_min = np.sqrt(np.linalg.eigvalsh(cov).min())
         ppm = min((p for p in TEXTURE_PPM if p * sigma_min >= 1.0), default=max(TEXTURE_PPM))
         face_mm = self.faces.samples[tag][1]
-        colors = BLACK + (WHITE - BLACK) * blurred_colors(self.faces.textures[tag][ppm], ppm, face_mm, cov)
+        texture = self.faces.textures[tag][ppm]
+        colors = BLACK + (WHITE - BLACK) * blurred_colors(texture, texture_ppm(texture, self.faces.sizes[tag]),
+                                                          face_mm, cov)
         self._cache[(ci, tag)] = (cov, colors)
         return colors
 

@@ -38,6 +38,13 @@ class CubeObservation:
         Corner reprojection RMS of ``corner_pose``.
     photo_rms : float
         RMS photometric residual after refinement, grey levels (NaN if not run).
+    rejected : list of (camera index, tag id, turns)
+        Tags seen but left out of the pose because their corners disagree
+        with it: ``turns`` is the quarter turns (1-3) under which they fit
+        (a tag glued turned from the cube JSON), None when none does.
+    seen_tags : list of (camera index, tag id)
+        Every sighting of the cube's tags (kept or left out) facing its camera clearly
+        (``detect.EXPECT_COS``), sorted.
     """
 
     pose: np.ndarray | None = None
@@ -46,6 +53,8 @@ class CubeObservation:
     views: int = 0
     rms_px: float = float("nan")
     photo_rms: float = float("nan")
+    rejected: list[tuple[int, int, int | None]] = field(default_factory=list)
+    seen_tags: list[tuple[int, int]] = field(default_factory=list)
 
 
 @dataclass
@@ -85,7 +94,13 @@ class TrackResult:
     left_out : dict of int -> str
         Frames left out and why.
     notes : list of str
-        Findings about the whole sequence (e.g. image folders of unknown cameras).
+        Findings about the whole sequence (e.g. image folders of unknown cameras, faces whose corners
+        fit no hypothesis).
+    rejected_tags : dict of tag id -> dict
+        Per tag seen: ``{"seen": sightings, "left_out": {turns: count}, "cameras": {camera index}}`` over all
+        views and frames (``cameras``: where sightings were left out, present when some were), the
+        sightings left out of the cube's pose by the quarter turns under which their corners fit (None:
+        none). Tags left out in at least ``REPORT_SHARE`` of their sightings get a note.
     """
 
     frames: np.ndarray
@@ -97,9 +112,11 @@ class TrackResult:
     results: list[FrameResult]
     left_out: dict[int, str]
     notes: list[str] = field(default_factory=list)
+    rejected_tags: dict[int, dict] = field(default_factory=dict)
 
 
-def assemble(results: list[FrameResult], layout: CubeLayout, neutral: int) -> TrackResult:
+def assemble(results: list[FrameResult], layout: CubeLayout, neutral: int, cameras: list[str] | None = None
+             ) -> TrackResult:
     """Bone and jaw poses from per-frame cube poses (offsets measured at ``neutral``).
 
     Parameters
@@ -110,6 +127,8 @@ def assemble(results: list[FrameResult], layout: CubeLayout, neutral: int) -> Tr
         Which bone each cube is on, and the skull cubes' ``pose_in_bone`` registration.
     neutral : int
         The frame with the teeth together, every cube seen.
+    cameras : list of str, optional
+        The cameras' names by index, to name them in the notes.
 
     Returns
     -------
@@ -129,5 +148,49 @@ def assemble(results: list[FrameResult], layout: CubeLayout, neutral: int) -> Tr
                 cube_poses[c.name][k] = pose
     bones = assemble_bones(all_frames, cube_poses, {c.name: c.bone for c in layout.cubes}, neutral,
                            {c.name: c.pose_in_bone for c in layout.cubes})
-    return TrackResult(bones.frames, bones.skull, bones.jaw_world, bones.jaw, cube_poses, all_frames, results,
-                       bones.left_out)
+    out = TrackResult(bones.frames, bones.skull, bones.jaw_world, bones.jaw, cube_poses, all_frames, results,
+                      bones.left_out)
+    out.rejected_tags, out.notes = _rejections(results, layout, cameras)
+    return out
+
+
+#: A tag left out of its cube's pose in at least this share of its sightings that face the camera
+#: clearly is reported (a note and a warning): a face glued otherwise than the cube JSON says, or
+#: damaged. Grazing or partly hidden sightings are left out now and then on every cube (about one in
+#: six in the test session), and are only counted.
+REPORT_SHARE = 0.5
+#: ... and in at least this many: one odd sighting is no finding.
+REPORT_MIN = 3
+
+
+def _rejections(results: list[FrameResult], layout: CubeLayout, cameras_named: list[str] | None
+                ) -> tuple[dict, list[str]]:
+    """Per tag seen clearly, its sightings and those left out by quarter turns; a note per tag mostly left out."""
+    stats: dict[int, dict] = {}
+    for r in results:
+        for obs in r.cubes.values():
+            for _, tag in obs.seen_tags:
+                stats.setdefault(tag, {"seen": 0, "left_out": {}})["seen"] += 1
+            clear = set(obs.seen_tags)
+            for ci, tag, turns in obs.rejected:
+                if (ci, tag) in clear:  # (a grazing sighting left out is expected)
+                    by_turn = stats[tag]["left_out"]
+                    by_turn[turns] = by_turn.get(turns, 0) + 1
+                    stats[tag].setdefault("cameras", set()).add(ci)
+    where = layout.tag_index()
+    notes = []
+    for tag in sorted(stats):
+        seen, by_turn = stats[tag]["seen"], stats[tag]["left_out"]
+        total = sum(by_turn.values())
+        if total < max(REPORT_MIN, REPORT_SHARE * seen):
+            continue
+        cube, face = layout.cubes[where[tag][0]].name, where[tag][1]
+        turns, most = max(by_turn.items(), key=lambda kv: (kv[1], kv[0] is not None))
+        why = ("its corners fit no pose hypothesis (not where the cube JSON puts it, damaged, or partly hidden "
+               "there)" if turns is None
+               else f"its corners fit the pose turned by {90 * turns} deg ({most} times): the tag is glued turned; "
+               "give its corners_mm in the cube JSON (docs/file-formats.md#marker-cubes-json)")
+        cameras = ", ".join(cameras_named[i] for i in sorted(stats[tag]["cameras"])) if cameras_named else "?"
+        notes.append(f"cube {cube} face {face} (tag {tag}): left out of the pose in {total} of {seen} clear sightings "
+                     f"(camera(s) {cameras}); {why}")
+    return stats, notes

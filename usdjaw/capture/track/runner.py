@@ -22,7 +22,9 @@ import os
 import signal
 import sys
 import threading
+import time
 import uuid
+import warnings
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -35,7 +37,7 @@ from usdjaw.capture.rig_layout import Camera, CubeLayout
 from usdjaw.capture.track.options import TrackOptions
 from usdjaw.capture.track.results import FrameResult, TrackResult, assemble
 from usdjaw.capture.track.tracker import Tracker
-from usdjaw.errors import CaptureError
+from usdjaw.errors import CaptureError, UsdjawWarning
 from usdjaw.progress import Progress, as_progress
 
 __all__ = ["TrackContext", "init_pool_worker", "read_frame", "run_chunk", "track"]
@@ -239,18 +241,42 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
 _POLL_S = 0.2
 
 
-def _collect(futures: list[Future], task) -> list[FrameResult]:
-    done: dict[int, list[FrameResult]] = {}
-    pending = set(range(len(futures)))
-    by_future = {id(f): i for i, f in enumerate(futures)}
+class _Chunks:
+    """The chunks of one run: those resumed from a chunk folder, those tracked now, and the progress line.
+
+    Each chunk tracked is saved at once when there is a chunk folder, and
+    reported as ``chunk D/T, R frame/s`` (D chunks done of T, R frames per
+    second tracked by this run so far).
+    """
+
+    def __init__(self, chunks: list[list[int]], plan, task) -> None:
+        self.chunks, self.plan, self.task = chunks, plan, task
+        self.done: dict[int, list[FrameResult]] = plan.finished() if plan is not None else {}
+        self.todo = [i for i in range(len(chunks)) if i not in self.done]
+        self._start, self._frames = time.perf_counter(), 0
+        if self.done:
+            resumed = sum(len(chunks[i]) for i in self.done)
+            task.advance(resumed, f"chunk {len(self.done)}/{len(chunks)}, resumed {len(self.done)} from "
+                                  f"{plan.folder}")
+
+    def finish(self, i: int, results: list[FrameResult]) -> None:
+        if self.plan is not None:
+            self.plan.save(i, results)
+        self.done[i] = results
+        self._frames += len(results)
+        rate = self._frames / max(time.perf_counter() - self._start, 1e-9)
+        self.task.advance(len(results), f"chunk {len(self.done)}/{len(self.chunks)}, {rate:.2f} frame/s")
+
+    def results(self) -> list[FrameResult]:
+        return [r for i in range(len(self.chunks)) for r in self.done[i]]
+
+
+def _collect(futures: dict[int, Future], run: _Chunks) -> None:
+    pending = dict(futures)
     while pending:
-        finished, _ = wait([futures[i] for i in pending], timeout=_POLL_S, return_when=FIRST_COMPLETED)
-        for future in finished:
-            i = by_future[id(future)]
-            done[i] = future.result()
-            pending.discard(i)
-            task.advance(len(done[i]))
-    return [r for i in range(len(futures)) for r in done[i]]
+        finished, _ = wait(list(pending.values()), timeout=_POLL_S, return_when=FIRST_COMPLETED)
+        for i in [i for i, f in pending.items() if f in finished]:
+            run.finish(i, pending.pop(i).result())
 
 
 def track(
@@ -262,6 +288,7 @@ def track(
     options: TrackOptions | None = None,
     workers: int = 1,
     executor: Executor | None = None,
+    chunk_dir: os.PathLike | str | None = None,
     progress: Progress | None = None,
 ) -> TrackResult:
     """Track every frame of an image folder and derive the jaw poses.
@@ -290,8 +317,14 @@ def track(
         Runs the chunks instead (``submit(run_chunk, context, frames)``);
         the caller owns it. On an error or interrupt the chunks not started
         are cancelled.
+    chunk_dir : path, optional
+        A chunk folder (:mod:`usdjaw.capture.track.chunks`): each chunk's
+        results are saved there as it arrives, and the chunks already there
+        for the same inputs are not tracked again (a resumed run); stale or
+        unreadable chunk files are tracked again, never joined.
     progress : Progress, optional
-        Told of the frames tracked (task ``track``); a cancel stops the run as a Ctrl-C does.
+        Told of the frames tracked (task ``track``, with the status ``chunk D/T, R frame/s``);
+        a cancel stops the run as a Ctrl-C does.
 
     Returns
     -------
@@ -301,6 +334,12 @@ def track(
     ------
     CaptureError
         No image of a calibrated camera, or a cube not seen at the neutral frame.
+
+    Warns
+    -----
+    UsdjawWarning
+        Once per tag whose corners disagreed with its cube's pose (``TrackResult.rejected_tags``;
+        the same text is in ``TrackResult.notes``).
     """
     index = scan_images(images)
     unknown = sorted(set(index) - {c.name for c in cameras})
@@ -317,25 +356,30 @@ def track(
     n = options.chunk_frames
     chunks = [all_frames[i : i + n] for i in range(0, len(all_frames), n)]
     context = TrackContext(cameras, layout, options, index)
+    plan = None
+    if chunk_dir is not None:
+        from usdjaw.capture.track.chunks import plan_chunks
+
+        plan = plan_chunks(chunk_dir, context, chunks)
     with as_progress(progress).task("track", total=len(all_frames), unit="frame") as task:
-        if executor is not None:
-            futures = [executor.submit(run_chunk, context, c) for c in chunks]
+        run = _Chunks(chunks, plan, task)
+        if not run.todo:
+            pass
+        elif executor is not None:
+            futures = {i: executor.submit(run_chunk, context, chunks[i]) for i in run.todo}
             try:
-                results = _collect(futures, task)
+                _collect(futures, run)
             except BaseException:
-                for future in futures:
+                for future in futures.values():
                     future.cancel()
                 raise
         elif workers == 1:
-            results = []
             try:
-                for c in chunks:
-                    results.extend(run_chunk(context, c))
-                    task.advance(len(c))
+                for i in run.todo:
+                    run.finish(i, run_chunk(context, chunks[i]))
             finally:
                 _CACHE.entry = (None, None)  # the caller's thread keeps no tracker
         else:
-            futures: list[Future] = []
             try:
                 with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=init_pool_worker,
                                          initargs=(os.getpid(),)) as pool:
@@ -344,15 +388,18 @@ def track(
                         # races with the executor failing them once the workers are stopped (InvalidStateError
                         # on 3.11). The workers start inside submit, with the stop signals held.
                         with _signals_held():
-                            futures = [pool.submit(run_chunk, context, c) for c in chunks]
-                        results = _collect(futures, task)
+                            futures = {i: pool.submit(run_chunk, context, chunks[i]) for i in run.todo}
+                        _collect(futures, run)
                     except BaseException:
                         _stop_workers(pool)
                         raise
             except BrokenProcessPool:
                 raise CaptureError(f"{images}: a tracking worker process died (killed, or out of memory?); "
                                    "nothing was written; rerun, with fewer --workers if memory is short") from None
-    out = assemble(results, layout, neutral)
+    results = run.results()
+    out = assemble(results, layout, neutral, [c.name for c in cameras])
+    for note in out.notes:  # faces whose corners fit no hypothesis: never dropped silently
+        warnings.warn(note, UsdjawWarning, stacklevel=2)
     if unknown:
         out.notes.append(f"{images}: image folders without a calibrated camera ignored: {', '.join(unknown)}")
     return out

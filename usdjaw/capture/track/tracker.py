@@ -15,7 +15,7 @@ import numpy as np
 from usdjaw.capture.geometry import camera_block, matrix_from_block, pose_difference
 from usdjaw.capture.rig_layout import Camera, CubeLayout
 from usdjaw.capture.track.corner_pose import CornerPoseSolver
-from usdjaw.capture.track.detect import TagDetector
+from usdjaw.capture.track.detect import EXPECT_COS, TagDetector
 from usdjaw.capture.track.faces import CubeFaces
 from usdjaw.capture.track.options import TrackOptions
 from usdjaw.capture.track.photometric import PhotometricRefiner
@@ -110,6 +110,14 @@ class Tracker:
                 self._previous.pop(cube.name, None)
                 continue
             result.corner_pose = matrix_from_block(pose)
+            # Tags left out of the pose are kept in the results (the quality log's <cube>_left_out, the
+            # take's notes), with the quarter turn under which their corners would fit, if any.
+            left_out = [o for o in obs if not any(o is u for u in used)]
+            # Sightings at grazing angles are poor on any cube; only those facing the camera count.
+            result.seen_tags = sorted((ci, tag) for ci, tag, _ in obs if self.faces.facing(
+                self.cameras[ci].center, result.corner_pose, tag) >= EXPECT_COS)
+            result.rejected = [(ci, tag, turns) for (ci, tag, _), (turns, _)
+                               in zip(left_out, self.corner_poses.explain_rejected(pose, left_out))]
             if self.options.photometric:
                 refined, photo = self.photometric.refine(pose, used, prepared[i], self._previous.get(cube.name))
                 seconds["photometric"] += clock() - tb

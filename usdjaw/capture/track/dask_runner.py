@@ -1,0 +1,145 @@
+"""Tracking on a dask.distributed cluster: chunks of frames as tasks (the optional extra ``usdjaw[dask]``).
+
+:func:`dask_executor` connects to a running scheduler (``tcp://HOST:PORT``:
+a farm's cluster started by dask-jobqueue, Kubernetes or by hand) or
+starts a :class:`distributed.LocalCluster` of worker processes on this
+machine, and yields a :class:`DaskExecutor`, a ``concurrent.futures.Executor``
+that :func:`usdjaw.capture.track.runner.track` uses like any other. The take's
+:class:`~usdjaw.capture.track.runner.TrackContext` is sent to the cluster
+once (``Client.scatter``) rather than with every chunk. When a worker dies
+mid-chunk, the scheduler runs the chunk again on another worker (up to
+``distributed.scheduler.allowed-failures`` times); chunks are pure functions
+of their frames, so a re-run gives the same bytes.
+
+Nothing else in usdjaw imports this module, and this module imports
+``distributed`` only when a cluster is asked for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterator
+from concurrent.futures import Executor, Future
+
+from usdjaw.capture.track.runner import TrackContext
+from usdjaw.errors import CaptureError
+
+__all__ = ["DaskExecutor", "dask_executor"]
+
+_INSTALL = "pip install 'usdjaw[dask]' (dask.distributed)"
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise CaptureError(f"tracking on Dask needs dask.distributed, which is not installed; {_INSTALL}") from None
+    return distributed
+
+
+class _ChunkFuture(Future):
+    """A ``concurrent.futures.Future`` that follows a Dask future (and cancels it when cancelled)."""
+
+    def __init__(self, dask_future) -> None:
+        super().__init__()
+        self._dask = dask_future
+        dask_future.add_done_callback(self._follow)  # called in a thread of the client's
+
+    def _follow(self, dask_future) -> None:
+        if self.cancelled() or not self.set_running_or_notify_cancel():
+            return
+        try:
+            self.set_result(dask_future.result())
+        except BaseException as exc:  # the chunk's error (or KilledWorker), raised where the result is read
+            self.set_exception(exc)
+
+    def cancel(self) -> bool:
+        self._dask.cancel()
+        return super().cancel()
+
+
+class DaskExecutor(Executor):
+    """Runs ``submit(fn, *args)`` as tasks of a ``distributed.Client``.
+
+    Arguments that are a :class:`TrackContext` are scattered to every worker
+    once per take and passed by reference. Keys are ``usdjaw-track-<take>-<n>``
+    (never hashed from the arguments, which are large).
+
+    Parameters
+    ----------
+    client : distributed.Client
+    """
+
+    def __init__(self, client) -> None:
+        self.client = client
+        self._scattered: dict[str, object] = {}
+        self._count = 0
+
+    def _send(self, arg):
+        if not isinstance(arg, TrackContext):
+            return arg
+        if arg.key not in self._scattered:
+            self._scattered[arg.key] = self.client.scatter(arg, broadcast=True, hash=False)
+        return self._scattered[arg.key]
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        self._count += 1
+        take = next((a.key[:12] for a in args if isinstance(a, TrackContext)), "task")
+        dask_future = self.client.submit(fn, *(self._send(a) for a in args), key=f"usdjaw-track-{take}-{self._count}",
+                                         pure=False, **kwargs)
+        return _ChunkFuture(dask_future)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        if cancel_futures:
+            self.client.cancel(list(self._scattered.values()))
+        self._scattered.clear()
+
+
+@contextlib.contextmanager
+def dask_executor(scheduler: str | None = None, workers: int | None = None) -> Iterator[DaskExecutor]:
+    """A :class:`DaskExecutor` on a running scheduler, or on a LocalCluster of ``workers`` processes.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        The scheduler's address, e.g. ``tcp://10.0.0.5:8786``.
+    workers : int, optional
+        Without ``scheduler``: start a LocalCluster of this many worker
+        processes (one thread each, no dashboard), closed on exit with its
+        nannies and workers.
+
+    Raises
+    ------
+    CaptureError
+        dask.distributed missing, both or neither of ``scheduler`` and
+        ``workers``, or a scheduler that cannot be reached.
+    """
+    if (scheduler is None) == (workers is None):
+        raise CaptureError("give either a Dask scheduler address (--scheduler tcp://HOST:PORT) or a number of "
+                           "local Dask workers (--dask-workers N), not both")
+    if workers is not None and workers < 1:
+        raise CaptureError(f"--dask-workers must be >= 1, got {workers}")
+    distributed = _distributed()
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                # (no dashboard; its HTTP server's health routes on a free port, not 8787, which another
+                # cluster on the machine may hold)
+                scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=logging.ERROR))
+            client = stack.enter_context(distributed.Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(distributed.Client(scheduler, timeout="20s"))
+            except (OSError, TimeoutError, ValueError, TypeError) as exc:
+                raise CaptureError(f"{scheduler}: cannot reach the Dask scheduler ({exc}); start it, or check "
+                                   "the address (tcp://HOST:PORT)") from None
+        from usdjaw.capture.track.dask_worker import TrackWorkerSetup
+
+        client.register_plugin(TrackWorkerSetup())
+        executor = DaskExecutor(client)
+        try:
+            yield executor
+        finally:
+            executor.shutdown(cancel_futures=True)
