@@ -121,8 +121,13 @@ def dask_executor(scheduler: str | None = None, workers: int | None = None) -> I
     if workers is not None and workers < 1:
         raise CaptureError(f"--dask-workers must be >= 1, got {workers}")
     distributed = _distributed()
+    import dask
+
     with contextlib.ExitStack() as stack:
         if scheduler is None:
+            # No statistical profiler in the workers: sampling every thread's stack each 10 ms takes the GIL
+            # from the tracker, whose Ceres cost functions run in Python.
+            stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
             cluster = stack.enter_context(distributed.LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                 # (no dashboard; its HTTP server's health routes on a free port, not 8787, which another

@@ -10,7 +10,9 @@ worker builds its :class:`Tracker` once per context (cached by
 
 Frames are chunked by ``TrackOptions.chunk_frames`` whatever the number of
 workers, and every chunk starts afresh, so the poses do not depend on the
-executor or the worker count.
+executor or the worker count. With a chunk folder (``track(chunk_dir=...)``,
+:mod:`.chunks`) each chunk is saved as it arrives and a re-run resumes;
+:mod:`.dask_runner` supplies an executor on a dask.distributed cluster.
 """
 
 from __future__ import annotations
@@ -364,7 +366,7 @@ def track(
     with as_progress(progress).task("track", total=len(all_frames), unit="frame") as task:
         run = _Chunks(chunks, plan, task)
         if not run.todo:
-            pass
+            pass  # every chunk resumed from the chunk folder
         elif executor is not None:
             futures = {i: executor.submit(run_chunk, context, chunks[i]) for i in run.todo}
             try:
