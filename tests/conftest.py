@@ -51,6 +51,8 @@ SLOW_TESTS = {
     "tests/test_synthetic_realism.py::test_synth_flags": "10 s (two synth subprocesses)",
     "tests/test_fidelity.py": "about a minute a subject (9000 frames, realism on and off)",
     "tests/test_view.py::test_a_traditional_rig_is_driven_by_the_same_chin_point": "two 3-DOF fits, 47 s at load 12",
+    "tests/test_capture_dask.py": "LocalCluster start-up and seven tracked takes, 40 s",
+    "tests/test_capture_cubes_as_built.py": "a session of cubes as built rendered and tracked twice, 25 s",
 }
 
 
