@@ -93,6 +93,10 @@ def run_pair(source_rig, target, weights: str, creature: bool) -> dict:
     return out
 
 
+def _brief(result: dict) -> str:
+    return ", ".join(f"{m} " + ("FAILED" if "failed" in r else f"{r['mean']:.4f} mm") for m, r in result.items())
+
+
 def table(title: str, rows: list[tuple[str, dict]], creature: bool) -> list[str]:
     lines = [title, f"  {'pair':<22} {'mode':<8} {'mean':>7} {'p95':>7} {'worst':>7} {'s':>6}"
                     + ("  rigid    inside(0.25) in0.05" if creature else "")]
@@ -142,11 +146,11 @@ def main() -> None:
     for k in range(args.pairs):
         target = make_subject("random", 3000, k + HUMAN_TARGET_OFFSET, kind="human")
         humans.append((f"h{k} -> h{k + HUMAN_TARGET_OFFSET}", run_pair(source(k), target, "human", False)))
-        print(f"  done {humans[-1][0]}", flush=True)
+        print(f"  done {humans[-1][0]}: " + _brief(humans[-1][1]), flush=True)
     for k in range(args.creatures):
         target = make_subject("random", 3000, k, kind="creature")
         creatures.append((f"h{k} -> c{k}", run_pair(source(k), target, "creature", True)))
-        print(f"  done {creatures[-1][0]}", flush=True)
+        print(f"  done {creatures[-1][0]}: " + _brief(creatures[-1][1]), flush=True)
 
     lines = table(f"human -> human ({args.frames}-frame source rigs), weighted vertex error on the target's take, mm",
                   humans, False)

@@ -90,6 +90,8 @@ def retarget_file(rig_path: Path, poses_path: Path, output: Path, *, mode: str =
         "mode": mode,
         "preset": preset,
         "character": meshes.mandible.source if meshes else "",
+        # What the adaptation assumed where the five poses do not determine the target (solve.retarget).
+        "assumptions": "; ".join(result.assumptions) or "none",
     }
     over = f" over {meshes.mandible.source}" if meshes else " (standalone rig)"
     comment = (f"usdjaw {result.rig.stats['usdjaw']} jaw rig retargeted from {rig_path} to the poses of "

@@ -50,9 +50,11 @@ from usdjaw.progress import Progress
 from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.empirical import EmpiricalJawRig
 from usdjaw.solve.envelope import Envelope
-from usdjaw.solve.envelope_deform import deform_envelope, transform_envelope
+from usdjaw.solve.envelope_deform import transform_envelope
+from usdjaw.solve.envelope_injective import injective_deformation
 from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.procrustes import procrustes
+from usdjaw.solve.retarget_align import affine_alignment
 from usdjaw.solve.retarget_energy import (  # noqa: F401  BENDING_SCALE and the weights: importable from here as before
     BENDING_SCALE,
     RETARGET_PRESETS,
@@ -119,9 +121,11 @@ class RetargetResult:
     rig: EmpiricalJawRig
     alignment: np.ndarray  # T_C (4, 4), a similarity
     scale: float
-    aligned_envelope: Envelope  # T_C applied to the reference envelope, before bending
+    aligned_envelope: Envelope  # the pre-alignment applied to the reference envelope, before bending
     pose_sliders: np.ndarray  # (K, 3) unit-cube coordinates of the input poses
     pose_errors: dict = field(default_factory=dict)  # name -> {"chin_mm", "pose_mm"}
+    affine: np.ndarray | None = None  # (4, 4) the pre-alignment: T_C, or affine where the poses demand it
+    assumptions: list = field(default_factory=list)  # what the adaptation assumed where the poses did not say
 
 
 def extremal_sliders(envelope: Envelope, frame: np.ndarray, name: str) -> np.ndarray:
@@ -259,17 +263,19 @@ def retarget_rig(
             f"the poses are {scale:.3g} times the size of the rig's envelope: are they in the units they "
             "declare (mm)? Check 'units' in the poses file"
         )
-    axes, origin_init = _target_axes(rig, alignment, landmarks)
     # The neutral pose is the identity by definition: a pose every adaptation honours, at the
     # reference point's place in the cube. Its chin is constrained only when the landmarks give it.
     neutral_s = np.clip(rig.envelope.sliders(rig.reference_point), 0.0, 1.0)
-    aligned = transform_envelope(rig.envelope, alignment)
-    if landmarks is None:
-        envelope = deform_envelope(aligned, sliders, target)
-        p_new = envelope.points(neutral_s)
-    else:
-        p_new = landmarks.chin.copy()
-        envelope = deform_envelope(aligned, np.vstack([sliders, neutral_s]), np.vstack([target, p_new]))
+    fixed_s, fixed_p = sliders, target
+    if landmarks is not None:
+        fixed_s, fixed_p = np.vstack([sliders, neutral_s]), np.vstack([target, landmarks.chin])
+    affine, assumptions = affine_alignment(rig.envelope.points(fixed_s), fixed_p, alignment)
+    axes, origin_init = _target_axes(rig, alignment, landmarks, affine)
+    aligned = transform_envelope(rig.envelope, affine)
+    bent = injective_deformation(aligned, fixed_s, fixed_p)
+    envelope = bent.envelope
+    assumptions += bent.notes
+    p_new = envelope.points(neutral_s) if landmarks is None else landmarks.chin.copy()
     reach = float(np.linalg.norm(p_new - origin_init))
 
     known = np.vstack([sliders, neutral_s])
@@ -301,6 +307,8 @@ def retarget_rig(
             "envelope_resolution": list(envelope.resolution),
             "envelope_volume_mm3": float(envelope.volume()),
             "dense_samples": int(dense_samples),
+            "retarget_assumptions": "; ".join(assumptions) or "none",
+            "envelope_deformation": bent.method,
         },
     )
     return RetargetResult(
@@ -309,6 +317,8 @@ def retarget_rig(
         scale=float(scale),
         aligned_envelope=aligned,
         pose_sliders=sliders,
+        affine=affine,
+        assumptions=list(assumptions),
         pose_errors=_pose_errors(new_rig, poses, sliders, reach),
     )
 
@@ -324,14 +334,15 @@ def _target_landmarks(landmarks: Landmarks | dict | None) -> Landmarks | None:
 
 
 def _target_axes(
-    rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: Landmarks | None
+    rig: EmpiricalJawRig, alignment: np.ndarray, landmarks: Landmarks | None, affine: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Target jaw axes (3, 3) and initial origin (3,): ``o_init = T_C o*`` (paper §5.2).
+    """Target jaw axes (3, 3) and initial origin (3,): ``o_init = A o*`` (paper §5.2 with ``T_C``).
 
     The axes come from the target's landmarks when given, else the
-    reference's rotated by ``T_C``.
+    reference's rotated by ``T_C``. The origin is carried by the
+    pre-alignment ``A`` (``T_C`` itself unless the poses made it affine).
     """
-    origin_init = transform_points(alignment, rig.frame[:3, 3])
+    origin_init = transform_points(affine, rig.frame[:3, 3])
     if landmarks is None:
         rotation = alignment[:3, :3] / np.cbrt(np.linalg.det(alignment[:3, :3]))
         return rotation @ rig.frame[:3, :3], origin_init
