@@ -31,6 +31,7 @@ SLOW_TESTS = {
     "tests/test_retarget.py::test_human_to_human_full_beats_reduced_on_the_targets_take": "10.6 s",
     "tests/test_retarget.py::test_full_adaptation_tolerates_annotation_noise": "5 s",
     "tests/test_retarget.py::test_human_to_creature_poses_are_rigid_finite_and_inside": "5 s",
+    "tests/test_retarget_family.py": "~3 min: three source rigs and five adaptations over the random family",
     "tests/test_empirical.py::test_held_out_take_accuracy": "8 s a subject",
     "tests/test_capture_track.py::test_ctrl_c_stops_the_workers_and_writes_nothing": "5 s",
     "tests/test_blender.py": "Blender in its own process",

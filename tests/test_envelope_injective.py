@@ -37,7 +37,7 @@ def test_a_folding_target_gives_way_instead_of_folding():
     goal[[0, 1]] = goal[[1, 0]]  # the left and right points swapped: no orientation-preserving map meets them
     with pytest.raises(FitError, match="folds over itself"):
         deform_envelope(env, S, goal)
-    bent = injective_deformation(env, S, goal)
+    bent = injective_deformation(env, S, goal, max_iterations=20, rounds=2)  # it cannot be met: keep it short
     assert bent.method in ("barrier", "shortened")
     assert "would fold" in bent.notes[-1]
     # No fold: positive det J on the guard's dense grid (every polynomial piece sampled) and the usual check.

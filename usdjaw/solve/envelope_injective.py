@@ -145,7 +145,7 @@ def _determinants(grads: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def injective_deformation(envelope: Envelope, sliders: ArrayLike, targets: ArrayLike, *,
-                          max_iterations: int = 60) -> Deformation:
+                          max_iterations: int = 60, rounds: int = 5) -> Deformation:
     """Least-bending deformation with ``points(sliders) == targets`` where that keeps the map injective.
 
     Parameters
@@ -158,6 +158,8 @@ def injective_deformation(envelope: Envelope, sliders: ArrayLike, targets: Array
         Where they should go (mm).
     max_iterations : int
         Gauss-Newton iterations per round of the barrier solve.
+    rounds : int
+        Barrier solves, each with the guard points the last one came closest to folding at.
 
     Returns
     -------
@@ -197,20 +199,27 @@ def injective_deformation(envelope: Envelope, sliders: ArrayLike, targets: Array
     samples = np.stack(np.meshgrid(centres, 0.95 * centres, centres, indexing="ij"), axis=-1).reshape(-1, 3)
     grads = model.gradients(samples)
     displacement = _largest_feasible(linear, lambda d: ratio(x0 + d).min() > 2.0 * MIN_VOLUME_RATIO)
-    for _ in range(4):
+    move = goal - envelope.points(s)
+
+    def misfit(d: np.ndarray) -> float:
+        return float(np.abs(model.constraint @ d - move).max())
+
+    feasible = [displacement]  # states every guard point accepts; the closest to the targets is the fallback
+    for _ in range(rounds):
         # Guard points near the barrier join its samples, so the solve sees the narrow folds the coarse samples miss.
         rho = ratio(x0 + displacement)
         near = np.argsort(rho)[:_ADDED_SAMPLES]
         near = near[rho[near] < MIN_VOLUME_RATIO]
         if near.size:
             grads = np.concatenate([grads, model.gradients(grid[near])], axis=1)
-        displacement = _barrier_solve(model, x0, grads, displacement, goal - envelope.points(s), max_iterations)
+        displacement = _barrier_solve(model, x0, grads, displacement, move, max_iterations)
         if ratio(x0 + displacement).min() > 0.0:
             return _result(model, x0, displacement, s, goal, ratio, "barrier", notes)
         # Back to a state every guard point accepts before the caught points join the barrier.
         displacement = _largest_feasible(displacement, lambda d: ratio(x0 + d).min() > 0.5 * MIN_VOLUME_RATIO)
-    displacement = _largest_feasible(displacement, lambda d: ratio(x0 + d).min() > 0.0)
-    return _result(model, x0, displacement, s, goal, ratio, "shortened", notes)
+        feasible.append(displacement)
+    best = min(feasible, key=misfit)
+    return _result(model, x0, best, s, goal, ratio, "shortened", notes)
 
 
 def _linear(model: _Model, rhs_points: np.ndarray) -> np.ndarray:

@@ -48,10 +48,13 @@ class RetargetWeights:
                 raise FitError(f"retarget weight {name!r} must be a finite number >= 0; got {value!r}")
 
 
-#: Paper §6.2.
+#: Paper §6.2, except the creature's l1 (similar): 0.1, not 1. A creature differs from the human rig by
+#: per-axis scales (synthetic family: 1-3x, up to 2x between axes), so its motion is far from the
+#: reference's; with l1 = 1 the human_a -> creature take error was 0.69 mm (mean) and 1.40 / 1.63 mm on
+#: random creatures 1 and 2, with 0.1 it is 0.38, 0.79 and 1.31 mm (benchmarks/retarget_family.py).
 RETARGET_PRESETS = {
     "human": RetargetWeights(10.0, 0.1, 10.0, 0.1, 100.0),
-    "creature": RetargetWeights(10.0, 1.0, 1.0, 0.1, 1000.0),
+    "creature": RetargetWeights(10.0, 0.1, 1.0, 0.1, 1000.0),
 }
 
 
