@@ -98,12 +98,18 @@ def glitch_table(rows: list[dict], frames: int) -> None:
 
 
 def retarget_tables(args: argparse.Namespace) -> None:
-    """Retargeting over random pairs (issue 14, item 4): belongs to the retargeting work, not measured here.
+    """Retargeting over random pairs (issue 14, item 4): benchmarks/retarget_family.py's tables, in this run.
 
-    That work fills this function: human -> human full and reduced adaptation over 10 pairs, human ->
-    creature over 5 pairs, with seconds per pair.
+    Human -> human full and reduced adaptation over 10 pairs, human -> creature over 5 pairs, with
+    seconds per pair (that script's own figures; it runs in a process of its own so its memory is apart).
     """
-    print("\nretargeting: not measured on this branch (issue 14 item 4 fills retarget_tables)")
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    print("\nretargeting over the family (benchmarks/retarget_family.py):", flush=True)
+    script = Path(__file__).with_name("retarget_family.py")
+    subprocess.run([sys.executable, str(script), "--pairs", "10", "--creatures", "5"], check=True)
 
 
 def main() -> None:
