@@ -26,7 +26,8 @@ from usdjaw.pipeline.attach import attach_file
 from usdjaw.pipeline.bake import bake_file
 from usdjaw.solve.transforms import transform_points
 
-OPENUSD = Path(__file__).resolve().parents[2] / "shared" / "assets" / "openusd"
+#: OpenUSD's own UsdSkel test files, unmodified, with their licence (tests/assets/openusd/README.md).
+OPENUSD = Path(__file__).resolve().parent / "assets" / "openusd"
 
 #: float32 points in centimetres ~1.5 m from the origin resolve ~1e-4 mm.
 TOLERANCE_MM = 1e-3
