@@ -34,6 +34,11 @@ PROPERTIES = {
     "jaw:sz": ("double", Sdf.VariabilityVarying),
     "jaw:chin": ("point3d", Sdf.VariabilityVarying),
     "jaw:joint": ("token", Sdf.VariabilityUniform),
+    # schema version 2: the hysteresis term and its control
+    "jaw:hysteresis:weights": ("double[]", Sdf.VariabilityUniform),
+    "jaw:hysteresis:rate": ("double", Sdf.VariabilityUniform),
+    "jaw:hysteresis:smoothing": ("double", Sdf.VariabilityUniform),
+    "jaw:hysteresis": ("double", Sdf.VariabilityVarying),
 }
 RELATIONSHIPS = ("jaw:skeleton", "jaw:mandible")
 
@@ -135,7 +140,7 @@ def test_outside_process_sees_type_fallbacks_and_docs():
     assert set(seen["names"]) == set(PROPERTIES) | set(RELATIONSHIPS)
     assert all(len(doc) > 30 for doc in seen["docs"].values())
     assert seen["fallbacks"] == {
-        "jaw:schemaVersion": "1",
+        "jaw:schemaVersion": "2",
         "jaw:controlMode": "sliders",
         "jaw:sx": "0.5",
         "jaw:sy": "0.0",

@@ -30,6 +30,8 @@ __all__ = [
     "check_control_curves",
     "write_control_curves",
     "read_control_curves",
+    "authored_hysteresis",
+    "HYSTERESIS_ATTRIBUTE",
 ]
 
 #: Allowed values of ``jaw:controlMode``.
@@ -38,6 +40,8 @@ CONTROL_MODES = ("sliders", "chin")
 SLIDER_ATTRIBUTES = ("jaw:sx", "jaw:sy", "jaw:sz")
 CHIN_ATTRIBUTE = "jaw:chin"
 MODE_ATTRIBUTE = "jaw:controlMode"
+#: The hysteresis state control of a schema version 2 rig (``usdjaw.solve.hysteresis_rig``).
+HYSTERESIS_ATTRIBUTE = "jaw:hysteresis"
 
 
 class ControlCurves(NamedTuple):
@@ -174,3 +178,24 @@ def read_control_curves(stage: Usd.Stage, rig_prim: Usd.Prim, times: ArrayLike |
             neutral = np.array(rig_prim.GetAttribute(REFERENCE_POINT).Get(), dtype=np.float64) * scale
             values = np.tile(neutral, (len(t), 1))
     return check_control_curves(t, values.reshape(len(t), 3), mode)
+
+
+def authored_hysteresis(rig_prim: Usd.Prim, times: ArrayLike) -> np.ndarray | None:
+    """``jaw:hysteresis`` at ``times`` (T,) when authored (a value, time samples or a spline), clamped to [0, 1].
+
+    None when it is not authored: the rig then derives h from the motion of its controls.
+
+    Raises
+    ------
+    InputError
+        When an authored value is not a finite number.
+    """
+    attribute = rig_prim.GetAttribute(HYSTERESIS_ATTRIBUTE)
+    if not attribute or not (attribute.HasAuthoredValue() or attribute.HasSpline()):
+        return None
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    values = [attribute.Get(Usd.TimeCode(time)) for time in t.tolist()]
+    if any(v is None for v in values) or not np.isfinite(np.array(values, dtype=np.float64)).all():
+        raise InputError(f"{rig_prim.GetPath()}: {HYSTERESIS_ATTRIBUTE} is authored but not a finite number at "
+                         "every time; author numbers in [0, 1] or remove it")
+    return np.clip(np.array(values, dtype=np.float64), 0.0, 1.0)

@@ -58,8 +58,11 @@ def _stats_from_usd(stats: dict) -> dict:
 
 
 def rig_data(rig: EmpiricalJawRig, corpus_sha256: str = "", source: dict | None = None) -> RigData:
-    """The arrays a JawRig prim stores for ``rig``."""
+    """The arrays a JawRig prim stores for ``rig`` (a hysteresis rig's term too: schema version 2)."""
     env = rig.envelope
+    term = getattr(rig, "hysteresis", None)
+    extra = {} if term is None else {"hysteresis_weights": term.weights, "hysteresis_rate": term.filter.rate,
+                                     "hysteresis_smoothing": term.filter.smoothing}
     return RigData(
         frame=rig.frame,
         reference_point=rig.reference_point,
@@ -72,18 +75,31 @@ def rig_data(rig: EmpiricalJawRig, corpus_sha256: str = "", source: dict | None 
         fit_stats=_stats_for_usd(rig.stats),
         corpus_sha256=corpus_sha256,
         source=dict(source or {}),
+        **extra,
     )
 
 
 def rig_from_data(data: RigData) -> EmpiricalJawRig:
-    """Rebuild the rig from a prim's arrays (exact: they are stored as doubles)."""
-    return EmpiricalJawRig(
+    """Rebuild the rig from a prim's arrays (exact: they are stored as doubles).
+
+    A rig with hysteresis data (schema version 2) is a
+    :class:`~usdjaw.solve.hysteresis_rig.HysteresisJawRig`, which poses as the plain rig unless given h.
+    """
+    parts = dict(
         frame=np.array(data.frame),
         reference_point=np.array(data.reference_point),
         envelope=Envelope(data.posterior, data.anterior, data.middle),
         manifold=RBFManifold(data.centers, data.sigmas, data.weights),
         stats=_stats_from_usd(data.fit_stats),
     )
+    if data.hysteresis_weights is None:
+        return EmpiricalJawRig(**parts)
+    from usdjaw.solve.hysteresis import HysteresisFilter
+    from usdjaw.solve.hysteresis_rig import HysteresisJawRig, HysteresisTerm
+
+    term = HysteresisTerm(np.array(data.hysteresis_weights),
+                          HysteresisFilter(data.hysteresis_rate, data.hysteresis_smoothing))
+    return HysteresisJawRig(**parts, hysteresis=term)
 
 
 def open_rig(path: os.PathLike | str, prim_path: str | None = None) -> tuple[Usd.Stage, Usd.Prim, EmpiricalJawRig]:

@@ -29,9 +29,13 @@ from usdjaw.author.rig_rules import (  # noqa: F401 -- the names are re-exported
     ANTERIOR,
     CENTERS,
     FRAME,
+    HYSTERESIS_RATE,
+    HYSTERESIS_SMOOTHING,
+    HYSTERESIS_WEIGHTS,
     JOINT,
     MANDIBLE,
     MIDDLE,
+    PLAIN_SCHEMA_VERSION,
     POSTERIOR,
     REFERENCE_POINT,
     RESOLUTION,
@@ -100,6 +104,10 @@ class RigData:
     middle : ndarray, shape (M, ny + 1, nx + 1, 3), optional
         Interior sheets of :class:`usdjaw.solve.envelope.Envelope`; None for
         the ruled volume.
+    hysteresis_weights : ndarray, shape (N, 6), optional
+        Delta's weights (schema version 2, :mod:`usdjaw.solve.hysteresis_rig`); None: a version 1 rig.
+    hysteresis_rate, hysteresis_smoothing : float
+        The hysteresis filter's rate (rad/s) and time constant (s), with ``hysteresis_weights``.
     """
 
     frame: np.ndarray
@@ -113,6 +121,9 @@ class RigData:
     corpus_sha256: str = ""
     source: dict = field(default_factory=dict)
     middle: np.ndarray | None = None
+    hysteresis_weights: np.ndarray | None = None
+    hysteresis_rate: float = 0.16
+    hysteresis_smoothing: float = 0.1
 
     def __post_init__(self) -> None:
         self.frame = _shaped(self.frame, "frame", (4, 4))
@@ -125,6 +136,8 @@ class RigData:
         n = len(self.centers)
         self.sigmas = _shaped(self.sigmas, "sigmas", (n,))
         self.weights = _shaped(self.weights, "weights", (n, 6))
+        if self.hysteresis_weights is not None:
+            self.hysteresis_weights = _shaped(self.hysteresis_weights, "hysteresis_weights", (n, 6))
 
     @property
     def resolution(self) -> tuple[int, int]:
@@ -173,6 +186,15 @@ def _stored_arrays(prim: Usd.Prim, scale: float) -> tuple[np.ndarray, tuple[int,
         # t_x, t_y, t_z are lengths; the angles are not.
         weights.reshape(-1, 6)[:, 3:] *= scale
     arrays[WEIGHTS] = weights
+    delta = prim.GetAttribute(HYSTERESIS_WEIGHTS)
+    if delta and delta.HasAuthoredValue():  # schema version 2: the hysteresis term
+        delta = np.array(delta.Get() or [], dtype=np.float64)
+        if len(delta) % 6 == 0:
+            delta.reshape(-1, 6)[:, 3:] *= scale
+        arrays[HYSTERESIS_WEIGHTS] = delta
+        for name in (HYSTERESIS_RATE, HYSTERESIS_SMOOTHING):
+            value = prim.GetAttribute(name).Get()
+            arrays[name] = np.array([np.nan if value is None else value], dtype=np.float64)
     return frame, (int(ny), int(nx)), arrays
 
 
@@ -272,6 +294,10 @@ def define_jaw_rig(
         SIGMAS: data.sigmas,
         WEIGHTS: data.weights.reshape(-1),
     }
+    if data.hysteresis_weights is not None:
+        arrays[HYSTERESIS_WEIGHTS] = data.hysteresis_weights.reshape(-1)
+        arrays[HYSTERESIS_RATE] = np.array([data.hysteresis_rate], dtype=np.float64)
+        arrays[HYSTERESIS_SMOOTHING] = np.array([data.hysteresis_smoothing], dtype=np.float64)
     problems = data_problems(data.frame, (ny, nx), arrays)
     if problems:
         raise InputError(
@@ -285,7 +311,8 @@ def define_jaw_rig(
     weights[:, 3:] *= unit
     # Authored even though it equals the fallback: a later schema version's
     # fallback must not reinterpret this file.
-    prim.GetAttribute(VERSION).Set(SCHEMA_VERSION)
+    # A rig without a hysteresis term stays version 1, so its file is what it was before version 2.
+    prim.GetAttribute(VERSION).Set(PLAIN_SCHEMA_VERSION if data.hysteresis_weights is None else SCHEMA_VERSION)
     prim.GetAttribute(FRAME).Set(gf_matrix(frame))
     prim.GetAttribute(REFERENCE_POINT).Set(Gf.Vec3d(*(data.reference_point * unit).tolist()))
     prim.GetAttribute(RESOLUTION).Set(Gf.Vec2i(ny, nx))
@@ -296,6 +323,12 @@ def define_jaw_rig(
     prim.GetAttribute(CENTERS).Set(vec3d_array(data.centers * unit))
     prim.GetAttribute(SIGMAS).Set(Vt.DoubleArray.FromNumpy(data.sigmas * unit))
     prim.GetAttribute(WEIGHTS).Set(Vt.DoubleArray.FromNumpy(weights.reshape(-1)))
+    if data.hysteresis_weights is not None:
+        delta = data.hysteresis_weights.copy()
+        delta[:, 3:] *= unit
+        prim.GetAttribute(HYSTERESIS_WEIGHTS).Set(Vt.DoubleArray.FromNumpy(delta.reshape(-1)))
+        prim.GetAttribute(HYSTERESIS_RATE).Set(float(data.hysteresis_rate))
+        prim.GetAttribute(HYSTERESIS_SMOOTHING).Set(float(data.hysteresis_smoothing))
     prim.GetAttribute(JOINT).Set(joint)
     if skeleton_path is not None:
         prim.GetRelationship(SKELETON).SetTargets([Sdf.Path(str(skeleton_path))])
@@ -342,6 +375,11 @@ def read_jaw_rig(prim: Usd.Prim) -> RigData:
         corpus_sha256=provenance.get(_CORPUS_SHA256, ""),
         source=provenance.get(_SOURCE, {}),
         middle=arrays[MIDDLE].reshape(-1, *grid) if len(arrays[MIDDLE]) else None,
+        **({} if HYSTERESIS_WEIGHTS not in arrays else {
+            "hysteresis_weights": arrays[HYSTERESIS_WEIGHTS].reshape(-1, 6),
+            "hysteresis_rate": float(arrays[HYSTERESIS_RATE][0]),
+            "hysteresis_smoothing": float(arrays[HYSTERESIS_SMOOTHING][0]),
+        }),
     )
 
 

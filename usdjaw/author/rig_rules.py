@@ -18,11 +18,13 @@ from pxr import Usd
 from usdjaw._version import __version__
 from usdjaw.errors import UsdjawError
 from usdjaw.solve.envelope import MIN_INTERVALS, PIN_TOLERANCE
-from usdjaw.solve.transforms import RIGID_TOLERANCE, rigidity_error
+from usdjaw.solve.transforms import RIGID_TOLERANCE, matrix_from_rig_params, rigidity_error
 
 __all__ = [
     "SCHEMA_VERSION",
     "SUPPORTED_SCHEMA_VERSIONS",
+    "PLAIN_SCHEMA_VERSION",
+    "HYSTERESIS_DATA",
     "MIN_SIGMA_OF_REACH",
     "REQUIRED",
     "RigProblem",
@@ -31,11 +33,15 @@ __all__ = [
     "schema_version_problem",
 ]
 
-#: Version of the JawRig data layout this usdjaw writes.
-SCHEMA_VERSION = 1
+#: Version of the JawRig data layout this usdjaw writes for a rig with a hysteresis term (a rig without
+#: one is written as :data:`PLAIN_SCHEMA_VERSION`, byte-identical to the files written before version 2).
+SCHEMA_VERSION = 2
+
+#: The version of a rig without hysteresis data.
+PLAIN_SCHEMA_VERSION = 1
 
 #: Versions this usdjaw can read.
-SUPPORTED_SCHEMA_VERSIONS = (1,)
+SUPPORTED_SCHEMA_VERSIONS = (1, 2)
 
 #: Smallest RBF width, as a fraction of the jaw's reach (reference point to frame origin).
 MIN_SIGMA_OF_REACH = 1e-3
@@ -51,6 +57,12 @@ MIDDLE = "jaw:envelope:middle"
 CENTERS = "jaw:rbf:centers"
 SIGMAS = "jaw:rbf:sigmas"
 WEIGHTS = "jaw:rbf:weights"
+HYSTERESIS_WEIGHTS = "jaw:hysteresis:weights"
+HYSTERESIS_RATE = "jaw:hysteresis:rate"
+HYSTERESIS_SMOOTHING = "jaw:hysteresis:smoothing"
+HYSTERESIS = "jaw:hysteresis"
+#: The hysteresis term's data attributes (schema version 2), optional.
+HYSTERESIS_DATA = (HYSTERESIS_WEIGHTS, HYSTERESIS_RATE, HYSTERESIS_SMOOTHING)
 SKELETON = "jaw:skeleton"
 JOINT = "jaw:joint"
 MANDIBLE = "jaw:mandible"
@@ -60,7 +72,8 @@ class RigProblem(NamedTuple):
     """One thing wrong with a JawRig prim's data."""
 
     rule: str
-    """Which check: ``authored``, ``types``, ``finite``, ``sizes``, ``sigmas``, ``sheets``, ``frame`` or ``poses``."""
+    """Which check: ``authored``, ``types``, ``version``, ``finite``, ``sizes``, ``sigmas``, ``hysteresis``,
+    ``sheets``, ``frame`` or ``poses``."""
     attribute: str
     """The attribute at fault."""
     message: str
@@ -129,6 +142,7 @@ def data_problems(
         problems.append(
             RigProblem("sizes", WEIGHTS, f"has {len(arrays[WEIGHTS])} values; {n} centres need 6 * N = {6 * n} (N x 6, row-major)")
         )
+    problems += _hysteresis_problems(arrays, n)
 
     if sheets_ok and not any(p.rule == "finite" for p in problems):
         sheets = np.concatenate([arrays[POSTERIOR], arrays[MIDDLE], arrays[ANTERIOR]]).reshape(-1, ny + 1, nx + 1, 3)
@@ -149,6 +163,23 @@ def data_problems(
                 )
     if not problems:
         problems += _posing_problems(frame, resolution, arrays)
+    return problems
+
+
+def _hysteresis_problems(arrays: Mapping[str, np.ndarray], n: int) -> list[RigProblem]:
+    """The hysteresis term (schema version 2), when ``arrays`` hold it: N x 6 weights, rate and smoothing > 0."""
+    if HYSTERESIS_WEIGHTS not in arrays:
+        return []
+    problems = []
+    weights = arrays[HYSTERESIS_WEIGHTS]
+    if len(weights) != 6 * n:
+        problems.append(RigProblem("sizes", HYSTERESIS_WEIGHTS, f"has {len(weights)} values; {n} centres need "
+                                   f"6 * N = {6 * n} (N x 6, row-major, like {WEIGHTS})"))
+    for name in (HYSTERESIS_RATE, HYSTERESIS_SMOOTHING):
+        value = np.asarray(arrays.get(name, np.array([np.nan]))).reshape(-1)
+        if value.size != 1 or not np.isfinite(value).all() or value[0] <= 0:
+            problems.append(RigProblem("hysteresis", name, f"is {value.tolist()}; it must be one number > 0 "
+                                       "(refit with usdjaw fit --rig hysteresis)"))
     return problems
 
 
@@ -176,6 +207,19 @@ def _posing_problems(frame: np.ndarray, resolution: tuple[int, int], arrays: Map
     lattice = np.stack(np.meshgrid(*[np.linspace(0.0, 1.0, 5)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
     with np.errstate(all="ignore"):
         poses = rig.pose_from_sliders(lattice)
+        if HYSTERESIS_WEIGHTS in arrays and len(arrays[HYSTERESIS_WEIGHTS]) == 6 * len(arrays[CENTERS]):
+            # Both branches (h = 0 and 1) pose too: Delta's weights are to blame if they do not.
+            try:
+                delta = RBFManifold(arrays[CENTERS], arrays[SIGMAS], arrays[HYSTERESIS_WEIGHTS].reshape(-1, 6))
+            except (ValueError, UsdjawError) as exc:
+                return [RigProblem("poses", HYSTERESIS_WEIGHTS, f"do not form an RBF map ({exc})")]
+            chin = rig.chin_from_sliders(lattice)
+            theta, shift = manifold.params(chin), delta.params(chin)
+            branches = np.concatenate([matrix_from_rig_params(theta - 0.5 * shift, frame),
+                                       matrix_from_rig_params(theta + 0.5 * shift, frame)])
+            if not (np.isfinite(branches).all() and np.max(rigidity_error(branches)) <= RIGID_TOLERANCE):
+                return [RigProblem("poses", HYSTERESIS_WEIGHTS, "pose the jaw with NaN, infinite or non-rigid "
+                                   "transforms on the opening or closing branch; refit the rig")]
     finite = np.isfinite(poses).all(axis=(1, 2))
     if not finite.all():
         at = lattice[np.flatnonzero(~finite)[0]].tolist()
@@ -213,7 +257,7 @@ def stored_problems(prim: Usd.Prim) -> list[RigProblem]:
     problems = []
     # jaw:schemaVersion too: its fallback is the current version, but declared (even without a value) as
     # a double it is a type mismatch usdValidation reports, so the rig must not load either.
-    for name in (*REQUIRED, MIDDLE, VERSION):
+    for name in (*REQUIRED, MIDDLE, VERSION, *HYSTERESIS_DATA, HYSTERESIS):
         attr = prim.GetAttribute(name)
         want = definition.GetAttributeDefinition(name).GetTypeName()
         # The composed type name is the schema's whatever a layer says: the
@@ -222,7 +266,13 @@ def stored_problems(prim: Usd.Prim) -> list[RigProblem]:
         if authored and authored[0] != str(want):
             problems.append(RigProblem("types", name, f"is authored as {authored[0]}, but the JawRig schema "
                                        f"says {want}; restore the file usdjaw wrote, or refit"))
-        elif (not attr or not attr.HasAuthoredValue()) and name not in (MIDDLE, VERSION):
+        elif (not attr or not attr.HasAuthoredValue()) and name in REQUIRED:
             problems.append(RigProblem("authored", name, "is not authored; the rig cannot pose the jaw without "
                                        "it (restore the file usdjaw wrote, or refit)"))
+    version = prim.GetAttribute(VERSION).Get()
+    weights = prim.GetAttribute(HYSTERESIS_WEIGHTS)
+    if version == PLAIN_SCHEMA_VERSION and weights and weights.HasAuthoredValue():
+        problems.append(RigProblem("version", HYSTERESIS_WEIGHTS, f"is authored on a schema version "
+                                   f"{PLAIN_SCHEMA_VERSION} rig, which has no hysteresis term; set {VERSION} to "
+                                   f"{SCHEMA_VERSION} or remove it"))
     return problems

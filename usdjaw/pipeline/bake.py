@@ -59,7 +59,7 @@ def bake_file(rig_path: Path, output: Path, *, curves: Path | None = None, kind:
     BakeRun
     """
     from usdjaw.author.bake import write_animation
-    from usdjaw.author.controls import ControlCurves, animated_controls, read_control_curves
+    from usdjaw.author.controls import ControlCurves, animated_controls, authored_hysteresis, read_control_curves
     from usdjaw.author.rig_files import open_rig
 
     check_outputs([output], force, inputs=[rig_path, curves], suffixes=USD_SUFFIXES)
@@ -72,10 +72,12 @@ def bake_file(rig_path: Path, output: Path, *, curves: Path | None = None, kind:
             )
         times, values, kind = read_control_curves(stage, rig_prim)
         controls = None  # the curves stay in the sublayered input, the source of truth
+        hysteresis = authored_hysteresis(rig_prim, times)
     else:
         times, values = read_curves(curves, kind, contiguous=True)
         controls = ControlCurves(times, values, kind)
-    ev = evaluate_curves(rig, kind, values)
+        hysteresis = None
+    ev = evaluate_curves(rig, kind, values, fps=stage.GetTimeCodesPerSecond(), hysteresis=hysteresis)
     write_animation(output, rig_path, times, ev.poses, rig.frame, controls=controls, force=force,
                     rig_prim=str(rig_prim.GetPath()))
     return BakeRun(Path(output), kind, len(times), ev)

@@ -33,12 +33,15 @@ class CurveEvaluation:
     inside : ndarray, shape (F,) bool
         False where a chin point lay outside the envelope and was projected onto it.
     poses : ndarray, shape (F, 4, 4)
+    hysteresis : ndarray, shape (F,), optional
+        The hysteresis state h that posed each frame; None for a rig without a hysteresis term.
     """
 
     sliders: np.ndarray
     chin: np.ndarray
     inside: np.ndarray
     poses: np.ndarray
+    hysteresis: np.ndarray | None = None
 
     @property
     def outside(self) -> int:
@@ -55,8 +58,16 @@ class PoseRun:
     evaluation: CurveEvaluation
 
 
-def evaluate_curves(rig, kind: str, values: np.ndarray) -> CurveEvaluation:
-    """Evaluate an ``EmpiricalJawRig`` on curves of ``kind`` ("sliders" or "chin"), values (F, 3)."""
+def evaluate_curves(rig, kind: str, values: np.ndarray, *, fps: float = 24.0,
+                    hysteresis: np.ndarray | None = None) -> CurveEvaluation:
+    """Evaluate an ``EmpiricalJawRig`` on curves of ``kind`` ("sliders" or "chin"), values (F, 3).
+
+    A rig with an active hysteresis term (:class:`~usdjaw.solve.hysteresis_rig.HysteresisJawRig`) takes h
+    per frame from ``hysteresis`` (F,) when given (e.g. an authored ``jaw:hysteresis``), else from the
+    curves' own motion, sampled at ``fps`` (zero-phase filter); any other rig ignores both.
+    """
+    if getattr(rig, "delta", None) is not None:
+        return _evaluate_hysteresis(rig, kind, values, fps, hysteresis)
     if kind == "sliders":
         sliders = np.clip(values, 0.0, 1.0)
         poses = rig.pose_from_sliders(values)
@@ -67,6 +78,21 @@ def evaluate_curves(rig, kind: str, values: np.ndarray) -> CurveEvaluation:
         chin = rig.envelope.project(values)[0]
         sliders = rig.sliders_from_chin(chin)
     return CurveEvaluation(sliders, chin, inside, poses)
+
+
+def _evaluate_hysteresis(rig, kind, values, fps, hysteresis) -> CurveEvaluation:
+    if kind == "sliders":
+        sliders = np.clip(values, 0.0, 1.0)
+        chin = rig.chin_from_sliders(sliders)
+        inside = np.ones(len(values), dtype=bool)
+        h = rig.hysteresis_from_sliders(sliders, fps) if hysteresis is None else hysteresis
+        poses = rig.pose_from_sliders(values, h)
+    else:
+        chin, inside = rig.envelope.project(values)
+        h = rig.hysteresis_from_chin(chin, fps) if hysteresis is None else hysteresis
+        poses = rig.pose_from_chin(chin, h)[0]
+        sliders = rig.sliders_from_chin(chin)
+    return CurveEvaluation(sliders, chin, inside, poses, np.asarray(h, dtype=np.float64))
 
 
 def pose_file(rig_path: Path, curves_path: Path, kind: str, output: Path, *, prim: str | None = None,
@@ -86,18 +112,20 @@ def pose_file(rig_path: Path, curves_path: Path, kind: str, output: Path, *, pri
     -------
     PoseRun
     """
-    from usdjaw.author.rig_files import load_rig
+    from usdjaw.author.rig_files import open_rig
 
     check_outputs([output], force, inputs=[rig_path, curves_path], suffixes=(".csv",))
     frames, values = read_curves(curves_path, kind)
-    rig = load_rig(rig_path, prim)
-    ev = evaluate_curves(rig, kind, values)
+    stage, _, rig = open_rig(rig_path, prim)
+    ev = evaluate_curves(rig, kind, values, fps=stage.GetTimeCodesPerSecond())
+    # A hysteresis rig's CSV adds the state h that posed each frame as a last column.
+    extra = [] if ev.hysteresis is None else [[repr(float(h))] for h in ev.hysteresis]
     with atomic_outputs([output], force=force) as (tmp,):
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
             writer = csv.writer(fh, lineterminator="\n")
-            writer.writerow(POSE_COLUMNS)
-            for f, s, p, ok, m in zip(frames, ev.sliders, ev.chin, ev.inside, ev.poses):
+            writer.writerow(POSE_COLUMNS + (("h",) if extra else ()))
+            for i, (f, s, p, ok, m) in enumerate(zip(frames, ev.sliders, ev.chin, ev.inside, ev.poses)):
                 frame = str(int(f)) if float(f).is_integer() else repr(float(f))
                 writer.writerow([frame, *map(repr, map(float, s)), *map(repr, map(float, p)), int(ok),
-                                 *map(repr, map(float, m.ravel()))])
+                                 *map(repr, map(float, m.ravel())), *(extra[i] if extra else [])])
     return PoseRun(Path(output), frames, ev)

@@ -253,3 +253,6 @@ register_rig(EmpiricalRig())
 for _name in TRADITIONAL_RIGS:
     register_rig(TraditionalRig(_name))
 del _name
+
+# The hysteresis-aware rig registers itself (imported last: it builds on the kinds above).
+import usdjaw.solve.hysteresis_rig  # noqa: E402,F401
