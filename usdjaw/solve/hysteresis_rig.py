@@ -232,7 +232,7 @@ def fit_hysteresis_term(
     landmarks : Landmarks or mapping
     fps : float
     rates, ridges : tuple of float
-        Candidates of the filter rate (sy/s) and of the relative ridge.
+        Candidates of the filter rate (rad/s) and of the relative ridge.
     smoothing : float
         The filter's time constant (s).
     seed : int
