@@ -48,6 +48,8 @@ SLOW_TESTS = {
     "tests/test_robust_fit.py::test_one_far_point_neither_fails_nor_inflates_the_envelope": "20 s",
     "tests/test_synthetic_realism.py::test_synth_flags": "10 s (two synth subprocesses)",
     "tests/test_fidelity.py": "about a minute a subject (9000 frames, realism on and off)",
+    "tests/test_hysteresis_fit.py": "about 45 s a subject (9000 frames, two fits)",
+    "tests/test_hysteresis_cli.py": "40 s: a 3000-frame fit, a report and a retarget",
 }
 
 

@@ -41,6 +41,8 @@ class _ReportParser(argparse.ArgumentParser):
                 self.error("CORPUS is not used with --retarget: the reference rig is already fitted")
             if ns.poses is None:
                 self.error("--retarget needs --poses P.json (the target's extremal poses)")
+            if ns.hysteresis:
+                self.error("--hysteresis goes with CORPUS (the rig comparison), not with --retarget")
             ns.preset = ns.preset or "human"
         return ns, extra
 
@@ -69,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--centers", type=int, help="RBF centres (default: chosen by held-out error; with "
                         "--retarget, the reference rig's count)")
+    parser.add_argument("--hysteresis", action="store_true",
+                        help="also fit the hysteresis-aware rig and write hysteresis.json and hysteresis.png: "
+                        "condyle and vertex error per frame against the plain rig, and the condyle paths "
+                        "opening vs closing (not with --retarget)")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
     parser.add_argument("--quiet", action="store_true")
     return parser
@@ -88,10 +94,14 @@ def run(args: argparse.Namespace) -> int:
     if args.retarget is not None:
         return run_retarget(args)
     result = report_files(args.corpus, args.test, args.landmarks, args.mesh, args.out, units=args.units,
-                          n_centers=args.centers,
+                          n_centers=args.centers, hysteresis=args.hysteresis,
                           force=args.force, progress=terminal_progress(args.quiet))
     if not args.quiet:
         print("\n".join(error_table(result.details)))
+        if "hysteresis" in result.details:
+            from usdjaw.pipeline.report_hysteresis import hysteresis_table
+
+            print("\n".join(hysteresis_table(result.details["hysteresis"])))
         print(f"report -> {args.out}")
     return 0
 

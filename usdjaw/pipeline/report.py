@@ -116,7 +116,7 @@ def _load_measure(take_path: Path, landmarks_path: Path, mesh_path: Path, units:
 
 def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_path: Path, out: Path, *,
                  units: str = "mm", n_centers: int | None = None, force: bool = False,
-                 progress: Progress | None = None) -> ReportRun:
+                 progress: Progress | None = None, hysteresis: bool = False) -> ReportRun:
     """Fit the empirical rig on a corpus file and write the rig comparison (:func:`write_report`).
 
     Parameters
@@ -131,6 +131,10 @@ def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_
         RBF centres; chosen by held-out error when omitted.
     force : bool
     progress : Progress, optional
+    hysteresis : bool
+        Also fit the hysteresis-aware rig on the corpus (its plain part is the report's empirical rig) and
+        write ``usdjaw.pipeline.report_hysteresis.HYSTERESIS_FILES``; the JSON content is then under
+        ``details["hysteresis"]``.
 
     Raises
     ------
@@ -138,6 +142,10 @@ def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_
         Naming the mandible and its vertex count.
     """
     written = [out / name for name in REPORT_FILES]
+    if hysteresis:
+        from usdjaw.pipeline.report_hysteresis import HYSTERESIS_FILES
+
+        written += [out / name for name in HYSTERESIS_FILES]
     check_outputs(written, force, inputs=[corpus_path, take_path, landmarks_path, mesh_path])
     corpus = load_corpus(corpus_path)
     take, landmarks, vertices = _load_measure(take_path, landmarks_path, mesh_path, units)
@@ -145,7 +153,17 @@ def report_files(corpus_path: Path, take_path: Path, landmarks_path: Path, mesh_
     with mesh_memory(mesh_path, len(vertices), f"measuring the rigs on {len(take.poses)} take frames"):
         rig = fit_empirical_rig(corpus.poses, landmarks, n_centers=n_centers, progress=progress)
         floor = take_floor(take_path, len(take.poses))
-        return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force, floor=floor), written)
+        if not hysteresis:
+            return ReportRun(write_report(out, rig, corpus, take, landmarks, vertices, force, floor=floor), written)
+        from usdjaw.io.atomic import one_unit
+        from usdjaw.pipeline.report_hysteresis import write_hysteresis_report
+        from usdjaw.solve.hysteresis_rig import fit_hysteresis_rig
+
+        aware = fit_hysteresis_rig(corpus.poses, landmarks, plain=rig, progress=progress)
+        with one_unit():  # the comparison and its hysteresis part appear together, or neither
+            details = write_report(out, rig, corpus, take, landmarks, vertices, force, floor=floor)
+            details["hysteresis"] = write_hysteresis_report(out, aware, take, landmarks, vertices, force)
+        return ReportRun(details, written)
 
 
 def take_floor(take_path: Path, frames: int) -> dict | None:

@@ -33,7 +33,8 @@ from usdjaw.solve.manifold_rbf import exponent_basis, exponents
 from usdjaw.solve.traditional import TraditionalFit, rig_residuals
 from usdjaw.solve.transforms import check_points, matrix_from_rig_params, rig_params_from_matrix, transform_points
 
-__all__ = ["HysteresisTerm", "HysteresisJawRig", "fit_hysteresis_term", "fit_hysteresis_rig", "RIDGE_CANDIDATES", "MIN_GAIN", "FOLDS", "CORPUS_FPS"]
+__all__ = ["HysteresisTerm", "HysteresisJawRig", "fit_hysteresis_term", "fit_hysteresis_rig", "hysteresis_take_errors",
+           "RIDGE_CANDIDATES", "MIN_GAIN", "FOLDS", "CORPUS_FPS"]
 
 #: Ridge lambda tried, relative to the mean diagonal of X^T X.
 RIDGE_CANDIDATES = (1e-6, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
@@ -379,3 +380,32 @@ class HysteresisRig:
 
 
 register_rig(HysteresisRig())
+
+
+def hysteresis_take_errors(rig: HysteresisJawRig, take_poses: ArrayLike, landmarks: Landmarks | dict,
+                           vertices: ArrayLike, fps: float = CORPUS_FPS) -> dict[str, np.ndarray]:
+    """Per-frame errors (T,) of the plain and the hysteresis-aware rig on a take, both driven by its chin track.
+
+    Returns
+    -------
+    dict
+        ``condyle_plain``, ``condyle_hysteresis`` (mean distance of the two condyle points, mm),
+        ``vertex_plain``, ``vertex_hysteresis`` (weighted vertex error, mm), ``h`` (the state per frame),
+        and ``poses_plain``, ``poses_hysteresis`` (T, 4, 4).
+    """
+    from usdjaw.solve.vertex_error import weighted_vertex_error
+
+    lm = check_landmarks(landmarks)
+    truth = np.asarray(take_poses, dtype=np.float64)
+    v = np.asarray(vertices, dtype=np.float64)
+    weights = lm.vertex_weights(v)
+    chin = transform_points(truth, lm.chin)
+    plain = rig.pose_from_chin(chin)[0]
+    aware, _, h = rig.pose_from_chin_track(chin, fps)
+    out = {"h": h, "poses_plain": plain, "poses_hysteresis": aware}
+    for name, poses in (("plain", plain), ("hysteresis", aware)):
+        out[f"condyle_{name}"] = np.mean([np.linalg.norm(transform_points(poses, q) - transform_points(truth, q),
+                                                         axis=1) for q in (lm.condyle_left, lm.condyle_right)],
+                                         axis=0)
+        out[f"vertex_{name}"] = weighted_vertex_error(poses, truth, v, weights)
+    return out

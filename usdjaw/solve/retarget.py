@@ -40,12 +40,13 @@ the regression of step 4 in :mod:`usdjaw.solve.retarget_regression`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from usdjaw._version import __version__
-from usdjaw.errors import FitError
+from usdjaw.errors import FitError, UsdjawWarning
 from usdjaw.progress import Progress
 from usdjaw.solve.blas import deterministic_blas
 from usdjaw.solve.empirical import EmpiricalJawRig
@@ -272,6 +273,13 @@ def retarget_rig(
         envelope = deform_envelope(aligned, np.vstack([sliders, neutral_s]), np.vstack([target, p_new]))
     reach = float(np.linalg.norm(p_new - origin_init))
 
+    # A hysteresis term (Delta on the reference's centres, fitted on the reference's own corpus) is not
+    # carried over: the adaptation regresses a new map on new centres, and the target's hysteresis is its own.
+    dropped = getattr(rig, "delta", None) is not None
+    if dropped:
+        warnings.warn("the reference rig's hysteresis term is not carried over: the adapted rig is a plain "
+                      "(schema version 1) rig; fit the target's own corpus with 'usdjaw fit --rig hysteresis' "
+                      "for one", UsdjawWarning, stacklevel=2)
     known = np.vstack([sliders, neutral_s])
     grid = Lattice(lattice, known)
     motions = matrix_from_rig_params(rig.manifold.params(rig.envelope.points(grid.points)), np.eye(4))
@@ -301,6 +309,7 @@ def retarget_rig(
             "envelope_resolution": list(envelope.resolution),
             "envelope_volume_mm3": float(envelope.volume()),
             "dense_samples": int(dense_samples),
+            **({"hysteresis_dropped": True} if dropped else {}),
         },
     )
     return RetargetResult(
