@@ -16,7 +16,8 @@ _BRANCH = {"opening": "tab:blue", "closing": "tab:red"}
 
 def plot_hysteresis(errors: dict[str, np.ndarray], opening: np.ndarray, paths: dict[str, np.ndarray],
                     branch: np.ndarray, path: os.PathLike | str, title: str) -> None:
-    """Errors per frame (left) and condyle height against the opening (right), per branch.
+    """Errors per frame (left), condyle height against the opening (middle) and the same relative to the plain rig
+    (right), where the two branches separate by the hysteresis gap.
 
     Parameters
     ----------
@@ -32,8 +33,8 @@ def plot_hysteresis(errors: dict[str, np.ndarray], opening: np.ndarray, paths: d
         PNG to write.
     title : str
     """
-    fig = Figure(figsize=(13, 4.6))
-    ax = fig.add_subplot(1, 2, 1)
+    fig = Figure(figsize=(18, 4.8))
+    ax = fig.add_subplot(1, 3, 1)
     styles = {"plain": dict(color="goldenrod"), "hysteresis": dict(color="tab:purple")}
     for name in ("plain", "hysteresis"):
         c, v = errors[f"condyle_{name}"], errors[f"vertex_{name}"]
@@ -46,18 +47,25 @@ def plot_hysteresis(errors: dict[str, np.ndarray], opening: np.ndarray, paths: d
     ax.set_title("plain vs hysteresis-aware rig, per frame")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper right", fontsize=7)
-    ax = fig.add_subplot(1, 2, 2)
-    for label, mask in (("opening", ~branch), ("closing", branch)):
-        colour = _BRANCH[label]
-        ax.scatter(opening[mask], paths["truth"][mask], s=4, color=colour, alpha=0.5, label=f"take, {label}")
-        ax.scatter(opening[mask], paths["hysteresis"][mask], s=2, marker="x", color=colour, alpha=0.6, lw=0.5,
-                   label=f"hysteresis-aware rig, {label}")
-    ax.scatter(opening, paths["plain"], s=1, color="0.35", alpha=0.5, label="plain rig (both)")
-    ax.set_xlabel("opening (deg, the plain rig's hinge angle)")
-    ax.set_ylabel("condyle midpoint height (mm, skull y)")
-    ax.set_title("condyle paths: opening vs closing")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=7, markerscale=3)
+    for k, relative in ((2, False), (3, True)):
+        ax = fig.add_subplot(1, 3, k)
+        base = paths["plain"] if relative else 0.0
+        for label, mask in (("opening", ~branch), ("closing", branch)):
+            colour = _BRANCH[label]
+            ax.scatter(opening[mask], (paths["truth"] - base)[mask], s=4, color=colour, alpha=0.5,
+                       label=f"take, {label}")
+            ax.scatter(opening[mask], (paths["hysteresis"] - base)[mask], s=6, marker="x", color=colour,
+                       alpha=0.7, lw=0.6, label=f"hysteresis-aware rig, {label}")
+        ax.scatter(opening, paths["plain"] - base, s=1, color="0.35", alpha=0.5, label="plain rig (both)")
+        ax.set_xlabel("opening (deg, the plain rig's hinge angle)")
+        if relative:
+            ax.set_ylabel("condyle midpoint height minus the plain rig's (mm)")
+            ax.set_title("the two branches: the gap the plain rig averages")
+        else:
+            ax.set_ylabel("condyle midpoint height (mm, skull y)")
+            ax.set_title("condyle paths: opening vs closing")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, markerscale=3)
     fig.suptitle(title)
     fig.tight_layout()
     _save(fig, path)
