@@ -20,10 +20,10 @@ def fitted():
 
 
 def test_registry_lists_every_kind_in_command_order():
-    assert tuple(RIGS) == ("empirical",) + TRADITIONAL_RIGS
+    assert tuple(RIGS) == ("empirical",) + TRADITIONAL_RIGS + ("hysteresis",)
     for name, rig in RIGS.items():
         assert isinstance(rig, JawRig) and rig.name == name and get_rig(name) is rig
-    assert [name for name, rig in RIGS.items() if rig.writes_usd] == ["empirical"]
+    assert [name for name, rig in RIGS.items() if rig.writes_usd] == ["empirical", "hysteresis"]
 
 
 def test_unknown_and_clashing_rigs_are_refused():
@@ -79,7 +79,7 @@ def test_every_rig_reproduces_its_corpus(fitted, name):
     assert again.mean() <= errors.mean() * 1.05 + 1e-9
     if name == "6dof":
         assert errors.max() < 1e-6  # six DOF reproduce any rigid pose
-    if name == "empirical":
+    if name in ("empirical", "hysteresis"):
         assert error_stats(errors).mean_mm <= 0.1
 
 

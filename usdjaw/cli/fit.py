@@ -19,8 +19,9 @@ __all__ = ["build_parser", "main"]
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="usdjaw fit",
-        description="Fit a jaw rig to a corpus of jaw poses. The empirical rig (default) is written as a USD "
-        "character with -o RIG.usda; --out DIR writes fit.json (rig, origin, error summary) and fit.npz "
+        description="Fit a jaw rig to a corpus of jaw poses. The empirical rig (default) and the "
+        "hysteresis-aware rig (--rig hysteresis: the empirical rig plus a term driven by the direction of "
+        "opening, JawRig schema version 2) are written as a USD character with -o RIG.usda; --out DIR writes fit.json (rig, origin, error summary) and fit.npz "
         "(poses, params, errors per frame) for any rig.",
     )
     parser.add_argument("corpus", type=Path, help="corpus .npz with 'poses' (F,4,4)")
@@ -32,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--units", choices=MESH_UNITS, default="mm",
                         help="units of the OBJ/PLY/STL --mesh and --skull coordinates (default mm)")
     parser.add_argument("--rig", choices=tuple(RIGS), default="empirical", help="rig to fit (default empirical)")
-    parser.add_argument("-o", "--output", type=Path, help="rig file to write (.usda), empirical rig only")
+    parser.add_argument("-o", "--output", type=Path, help="rig file to write (.usda), the rigs written as USD only (empirical, hysteresis)")
     parser.add_argument("--out", type=Path, help="folder for fit.json and fit.npz")
     parser.add_argument("--centers", type=int, help="RBF centres (default: chosen by held-out error)")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
