@@ -29,7 +29,7 @@ from usdjaw.solve.empirical import EmpiricalJawRig, check_sliders
 from usdjaw.solve.hysteresis import DEFAULT_SMOOTHING, RATE_CANDIDATES, HysteresisFilter
 from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.manifold import RBFManifold
-from usdjaw.solve.manifold_rbf import exponent_basis, exponents
+from usdjaw.solve.manifold_rbf import _UNDERFLOW, _map_chunks, exponent_basis, exponents, serial_matmul
 from usdjaw.solve.traditional import TraditionalFit, rig_residuals
 from usdjaw.solve.transforms import check_points, matrix_from_rig_params, rig_params_from_matrix, transform_points
 
@@ -90,6 +90,7 @@ class HysteresisJawRig(EmpiricalJawRig):
     hysteresis: HysteresisTerm | None = None
     _delta: RBFManifold | None = field(default=None, init=False, repr=False, compare=False)
     _sign: float | None = field(default=None, init=False, repr=False, compare=False)
+    _joint: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def delta(self) -> RBFManifold | None:
@@ -150,8 +151,35 @@ class HysteresisJawRig(EmpiricalJawRig):
     def _pose_with(self, chin: np.ndarray, hysteresis) -> np.ndarray:
         if hysteresis is None or self.delta is None:
             return self._pose_at(chin)  # the plain path, bit for bit
-        # The manifold's batched Eq. 1 (its cached frame), fed the shifted parameters.
-        return self.manifold._rig_frame(self.frame).poses(self.params_at(chin, hysteresis))
+        h = _check_state(hysteresis, len(chin))
+        if not np.any(h != 0.5):
+            return self._pose_at(chin)
+        offset, basis, values = self._joint_values()
+        rig = self.manifold._rig_frame(self.frame)  # the manifold's batched Eq. 1 and its cached frame
+
+        def chunk(rows: np.ndarray) -> np.ndarray:
+            # Phi0 and Delta share their kernels: one exp per (point, centre) pair for both, then
+            # (sum g psi + (h - 1/2) sum g delta) / sum g. Separately, batches ran at 0.59x the plain rig.
+            points, state = rows[:, :3], rows[:, 3]
+            g = exponents(points, offset, basis)
+            np.exp(g, out=g)
+            acc = serial_matmul(g, values)
+            lost = acc[:, 12] < _UNDERFLOW
+            if lost.any():  # far outside every Gaussian: shift the exponents (the ratios are unchanged)
+                e = exponents(points[lost], offset, basis)
+                e -= e.max(axis=1, keepdims=True)
+                acc[lost] = np.exp(e) @ values
+            return rig.poses((acc[:, :6] + (state - 0.5)[:, None] * acc[:, 6:12]) / acc[:, 12:])
+
+        return _map_chunks(chunk, np.column_stack([chin, h]), (4, 4))
+
+    def _joint_values(self):
+        if self._joint is None:
+            m = self.manifold
+            offset, basis = exponent_basis(np.asarray(m.centers), np.asarray(m.sigmas))
+            values = np.concatenate([m.weights, self.hysteresis.weights, np.ones((len(m.centers), 1))], axis=1)
+            self._joint = (offset, basis, values)
+        return self._joint
 
     def pose_from_sliders(self, sliders: ArrayLike, hysteresis: ArrayLike | None = None) -> np.ndarray:
         """Sliders (N, 3) and h ((N,) or a scalar; None = 1/2, the plain rig) -> poses (N, 4, 4)."""
