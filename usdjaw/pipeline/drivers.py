@@ -117,7 +117,7 @@ def bake_arkit_file(rig_path: Path, take_path: Path, output: Path, *, calibratio
         raise InputError(f"{rom.path}: calibration: {exc}") from None
     _, _, rig = open_rig(rig_path, prim)
     sliders = sliders_from_fractions(calibration.fractions(take.jaw()), neutral_sliders(rig))
-    ev = evaluate_curves(rig, "sliders", sliders)
+    ev = evaluate_curves(rig, "sliders", sliders, fps=take.fps)  # fps: a hysteresis rig's h from the motion
     times = take.times()
     comment = (f"usdjaw bake --arkit: {len(times)} frames of {take_path.name} from {take.start_timecode} at "
                f"{take.fps:g} fps, calibrated on {rom.path.name}")
@@ -149,7 +149,7 @@ def bake_controls_file(rig_path: Path, controls_path: Path, output: Path, *, pri
     stage.SetEditTarget(stage.GetSessionLayer())
     copy_control_splines(controls_path, rig_prim)
     controls = read_control_curves(stage, rig_prim)
-    ev = evaluate_curves(rig, "sliders", controls.values)
+    ev = evaluate_curves(rig, "sliders", controls.values, fps=stage.GetTimeCodesPerSecond())
     write_animation(output, rig_path, controls.times, ev.poses, rig.frame, controls=controls, force=force,
                     comment=f"usdjaw bake --controls {Path(controls_path).name}: {len(controls.times)} frames over "
                     f"{Path(rig_path).name}")
