@@ -29,7 +29,7 @@ from usdjaw.solve.empirical import EmpiricalJawRig, check_sliders
 from usdjaw.solve.hysteresis import DEFAULT_SMOOTHING, RATE_CANDIDATES, HysteresisFilter
 from usdjaw.solve.landmarks import Landmarks, check_landmarks
 from usdjaw.solve.manifold import RBFManifold
-from usdjaw.solve.manifold_rbf import _UNDERFLOW, _map_chunks, exponent_basis, exponents, serial_matmul
+from usdjaw.solve.manifold_rbf import _EVAL_CHUNK, _UNDERFLOW, _map_chunks, exponent_basis, exponents, serial_matmul
 from usdjaw.solve.traditional import TraditionalFit, rig_residuals
 from usdjaw.solve.transforms import check_points, matrix_from_rig_params, rig_params_from_matrix, transform_points
 
@@ -151,16 +151,21 @@ class HysteresisJawRig(EmpiricalJawRig):
     def _pose_with(self, chin: np.ndarray, hysteresis) -> np.ndarray:
         if hysteresis is None or self.delta is None:
             return self._pose_at(chin)  # the plain path, bit for bit
-        h = _check_state(hysteresis, len(chin))
-        if not np.any(h != 0.5):
-            return self._pose_at(chin)
+        if isinstance(hysteresis, (float, int)) and 0.0 <= hysteresis <= 1.0:
+            # A single query's h (direct manipulation): no array checks, they cost more than the pose.
+            if hysteresis == 0.5:
+                return self._pose_at(chin)
+            h = hysteresis
+        else:
+            h = _check_state(hysteresis, len(chin))
+            if not np.any(h != 0.5):
+                return self._pose_at(chin)
         offset, basis, values = self._joint_values()
         rig = self.manifold._rig_frame(self.frame)  # the manifold's batched Eq. 1 and its cached frame
 
-        def chunk(rows: np.ndarray) -> np.ndarray:
+        def evaluate(points: np.ndarray, state) -> np.ndarray:
             # Phi0 and Delta share their kernels: one exp per (point, centre) pair for both, then
             # (sum g psi + (h - 1/2) sum g delta) / sum g. Separately, batches ran at 0.59x the plain rig.
-            points, state = rows[:, :3], rows[:, 3]
             g = exponents(points, offset, basis)
             np.exp(g, out=g)
             acc = serial_matmul(g, values)
@@ -169,9 +174,13 @@ class HysteresisJawRig(EmpiricalJawRig):
                 e = exponents(points[lost], offset, basis)
                 e -= e.max(axis=1, keepdims=True)
                 acc[lost] = np.exp(e) @ values
-            return rig.poses((acc[:, :6] + (state - 0.5)[:, None] * acc[:, 6:12]) / acc[:, 12:])
+            shift = (state - 0.5) if np.ndim(state) == 0 else (state - 0.5)[:, None]
+            return rig.poses((acc[:, :6] + shift * acc[:, 6:12]) / acc[:, 12:])
 
-        return _map_chunks(chunk, np.column_stack([chin, h]), (4, 4))
+        if len(chin) <= _EVAL_CHUNK:
+            return evaluate(chin, h)
+        rows = np.column_stack([chin, np.broadcast_to(h, len(chin))])
+        return _map_chunks(lambda r: evaluate(r[:, :3], r[:, 3]), rows, (4, 4))
 
     def _joint_values(self):
         if self._joint is None:
