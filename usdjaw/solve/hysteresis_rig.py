@@ -61,10 +61,11 @@ class HysteresisTerm:
 
     weights: np.ndarray
     filter: HysteresisFilter
+    active: bool = field(init=False, repr=False, compare=False)
 
-    @property
-    def active(self) -> bool:
-        return bool(np.any(self.weights != 0.0))
+    def __post_init__(self) -> None:
+        # Whether Delta is not all zero, once: every pose call asks.
+        object.__setattr__(self, "active", bool(np.any(np.asarray(self.weights) != 0.0)))
 
 
 def _normalized_kernels(points: np.ndarray, manifold: RBFManifold) -> np.ndarray:
