@@ -67,15 +67,12 @@ def closest(
     far = np.flatnonzero(np.linalg.norm(best_p - q, axis=1) > _RETRY_DISTANCE * scale)
     if far.size:
         tree, samples = table
-        columns = tree.query(q[far], k=RETRIES)[1].T  # (RETRIES, F)
-        # All restarts in one batch: the rows are independent, so this is the sequential search with one
-        # pass of Python overhead instead of RETRIES. For single points 2-10 mm outside (usdjaw view's chin
-        # handle) closest() went from 353 to 239 ms median on a 2-core machine at load 7, same results.
-        s, p = _closest_from(volume, np.tile(q[far], (len(columns), 1)), samples[columns.reshape(-1)])
-        s, p = s.reshape(len(columns), len(far), 3), p.reshape(len(columns), len(far), 3)
-        for k in range(len(columns)):  # in order, strictly better only: the same winner as one start at a time
-            gain = np.linalg.norm(p[k] - q[far], axis=1) < np.linalg.norm(best_p[far] - q[far], axis=1)
-            best_s[far[gain]], best_p[far[gain]] = s[k][gain], p[k][gain]
+        # One restart at a time: batching them (one pass of Python overhead, ~30 % faster per point) changes
+        # the iteration count of the batch and so results in the 8th digit; poses stay byte-identical.
+        for column in tree.query(q[far], k=RETRIES)[1].T:
+            s, p = _closest_from(volume, q[far], samples[column])
+            gain = np.linalg.norm(p - q[far], axis=1) < np.linalg.norm(best_p[far] - q[far], axis=1)
+            best_s[far[gain]], best_p[far[gain]] = s[gain], p[gain]
     return best_s, best_p
 
 
