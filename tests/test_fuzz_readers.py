@@ -628,7 +628,9 @@ def _check_rig_contract(path: Path, edited: list[str] | None) -> bool:
         assert str(path) in str(exc), str(exc)
         flagged = True
     else:
-        flagged = has_errors(issues)
+        # usdjaw:placement weighs the rig against its character's mandible, which load_rig does not read
+        # (a rig file is loadable on its own): it is checked in tests/test_attach.py, not part of this contract.
+        flagged = has_errors([i for i in issues if i.rule != "usdjaw:placement"])
     assert flagged == refused, f"validate {'flags' if flagged else 'passes'} a rig load_rig {'refuses' if refused else 'loads'}: {issues if not refused else ''}"
     return refused
 
