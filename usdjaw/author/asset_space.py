@@ -21,6 +21,7 @@ from pxr import Usd, UsdGeom
 
 from usdjaw.author.stage import millimetres_per_unit
 from usdjaw.errors import InputError, UsdjawWarning
+from usdjaw.solve.transforms import transform_points
 
 __all__ = ["AssetSpace", "asset_space", "skull_rotation_from_up_axis"]
 
@@ -61,6 +62,10 @@ class AssetSpace:
         out = np.eye(4)
         out[:3, :3] = self.mm_per_unit * skull_rotation_from_up_axis(self.up_axis)
         return out
+
+    def skull_points(self, points: np.ndarray) -> np.ndarray:
+        """``(N, 3)`` world points (stage units) in skull space (mm)."""
+        return transform_points(self.skull_from_world(), points)
 
 
 def _from_layer_stack(stage: Usd.Stage, key: str):

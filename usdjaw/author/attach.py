@@ -136,11 +136,7 @@ def rig_mandible_points(stage: Usd.Stage, rig_prim: Usd.Prim, source: str) -> np
     if not prim or not prim.IsA(UsdGeom.Mesh):
         return None
     space = asset_space(stage, source)
-    return transform_points(space.skull_from_world(), mesh_rest_points(stage, prim, source))
-
-
-def _skull(points: np.ndarray, space: AssetSpace) -> np.ndarray:
-    return transform_points(space.skull_from_world(), points)
+    return space.skull_points(mesh_rest_points(stage, prim, source))
 
 
 def _align(rig_mandible, character_mandible, align: str, source: str) -> tuple[np.ndarray, float | None, str]:
@@ -246,7 +242,8 @@ def attach_rig(
     where = f"{source}:{mandible.GetPath()}"
     world = mesh_rest_points(stage, mandible, source, when)
     faces = triangles(UsdGeom.Mesh(mandible), where)
-    alignment, rms, used = _align(rig_mandible, _skull(world, space), align, source)
+    mandible_skull = space.skull_points(world)
+    alignment, rms, used = _align(rig_mandible, mandible_skull, align, source)
 
     if joint is not None:
         layer, stage_out, paths = _over_skeleton(stage, asset_file, out, space, joint, mandible)
@@ -258,7 +255,7 @@ def attach_rig(
                                   "the jaw joint's parent transform", source)
     placement = np.linalg.inv(skull_from_parent) @ alignment
     placed = placed_rig_data(data, placement)
-    parent_mm = transform_points(np.linalg.inv(skull_from_parent), _skull(world, space))
+    parent_mm = transform_points(np.linalg.inv(skull_from_parent), mandible_skull)
     offset = _chin_offset(placed.reference_point, parent_mm, faces, source, str(mandible.GetPath()))
 
     placed.source = {**placed.source, "character": asset_reference(asset_file, out), "alignment": used,

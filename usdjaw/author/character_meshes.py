@@ -13,7 +13,6 @@ from usdjaw.author.asset_space import AssetSpace, asset_space
 from usdjaw.author.rig_prim import MANDIBLE, find_jaw_rigs
 from usdjaw.author.skel_asset import find_jaw_joint, find_mesh, mesh_rest_points, start_time
 from usdjaw.author.stage import open_stage
-from usdjaw.solve.transforms import transform_points
 from usdjaw.errors import InputError, MeshError
 from usdjaw.io.mesh import MESH_SUFFIXES, load_mesh
 
@@ -57,7 +56,7 @@ def triangles(mesh: UsdGeom.Mesh, where: str) -> np.ndarray:
 
 def _mesh(stage: Usd.Stage, prim: Usd.Prim, path: Path, space: AssetSpace, time: Usd.TimeCode) -> SimpleMesh:
     where = f"{path}:{prim.GetPath()}"
-    points = transform_points(space.skull_from_world(), mesh_rest_points(stage, prim, str(path), time))
+    points = space.skull_points(mesh_rest_points(stage, prim, str(path), time))
     return SimpleMesh(points, triangles(UsdGeom.Mesh(prim), where), where)
 
 

@@ -26,7 +26,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
 from usdjaw.author.asset_space import asset_space
 from usdjaw.author.character_meshes import MANDIBLE_NAMES
@@ -162,7 +162,7 @@ def read_dcc_poses(path: os.PathLike | str, pose_frames: dict[str, float] | None
             return to_skull @ world @ np.linalg.inv(rest_world) @ np.linalg.inv(to_skull)
 
     if chin is None:
-        rest = transform_points(skull_from_world, mesh_rest_points(stage, mandible, source, rest_time))
+        rest = space.skull_points(mesh_rest_points(stage, mandible, source, rest_time))
         chin = rest[int(np.argmax(rest[:, 2]))]
     chin = np.asarray(chin, dtype=np.float64)
     poses = []
@@ -178,8 +178,6 @@ def read_dcc_poses(path: os.PathLike | str, pose_frames: dict[str, float] | None
 
 def _anim_local(anim: UsdSkel.Animation, time: float, source: str):
     """The animation's joint-local transforms at ``time`` (translations, rotations, scales composed)."""
-    from pxr import Gf, Vt
-
     translations = anim.GetTranslationsAttr().Get(time)
     rotations = anim.GetRotationsAttr().Get(time)
     if translations is None or rotations is None or len(translations) != len(rotations):

@@ -18,7 +18,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Usd, UsdGeom, UsdSkel, Vt
 
 from usdjaw.author.convert import numpy_matrix, numpy_matrix_array
 from usdjaw.errors import InputError, MeshError
@@ -327,8 +327,6 @@ def _skinned_rest(stage, prim, skeleton_path, points, where, time) -> np.ndarray
     if bind is None or len(bind) != len(rest):
         raise MeshError(f"{where}: skeleton {skeleton_path} has no bind transform per joint")
     # Row-vector Gf: a point goes through the inverse bind, then the rest joint transform.
-    from pxr import Vt
-
     xforms = Vt.Matrix4dArray([b.GetInverse() * r for b, r in zip(bind, rest)])
     mapper = skinning.GetJointMapper()
     if mapper and not mapper.IsNull():
